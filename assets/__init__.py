@@ -1,0 +1,1 @@
+"""Robot descriptions and trained models shipped with jaxtoss; installed as ``jaxtoss.assets``."""

@@ -1,0 +1,1 @@
+"""Hydra configuration of the jaxtoss apps; installed as ``jaxtoss.configs``."""

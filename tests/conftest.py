@@ -1,0 +1,26 @@
+"""Test configuration.
+
+``--x64`` (or ``JAXTOSS_X64=1``) runs the whole suite with ``jax_enable_x64``. Tests that need
+float64 for a reference comparison switch it on locally with ``jax.enable_x64(True)``.
+"""
+
+import os
+
+import jax
+import pytest
+
+
+def pytest_addoption(parser):
+    parser.addoption("--x64", action="store_true", help="run everything in float64")
+
+
+def pytest_configure(config):
+    if config.getoption("--x64") or os.environ.get("JAXTOSS_X64") == "1":
+        jax.config.update("jax_enable_x64", True)
+
+
+@pytest.fixture
+def x64():
+    """Run one test in float64."""
+    with jax.enable_x64(True):
+        yield
