@@ -1,0 +1,65 @@
+"""The dual-arm robot: arm kinematics, loaders, the bimanual grasp (Eq. 3-5) and the scene.
+
+Modules, one concept each: ``arm`` (one iiwa: pytree, FK, geometric Jacobians), ``loaders``
+(MJCF via mujoco, URDF via pytorch-kinematics), ``grasp`` (G_o, J_o, J_c), ``dual_arm`` (two
+arms and their grasp), ``scene`` (the MuJoCo scene with a configurable layout).
+"""
+
+from jaxtoss.robot.arm import (
+    ARM_MODELS,
+    DEFAULT_TOOL_LENGTH,
+    Arm,
+    ArmKinematics,
+    flange_kinematics,
+    make_arm,
+    rpy_to_matrix,
+    tool_kinematics,
+)
+from jaxtoss.robot.dual_arm import (
+    DEFAULT_BASE_POSITIONS,
+    DualArm,
+    GraspKinematics,
+    ToolKinematics,
+    dual_grasp_kinematics,
+    dual_tool_kinematics,
+)
+from jaxtoss.robot.grasp import (
+    GRASP_ROTATIONS,
+    box_grasp_poses,
+    grasp_jacobians,
+    grasp_matrix,
+    grasp_pinv,
+    object_pose_from_tools,
+    skew,
+)
+from jaxtoss.robot.loaders import load_arm_mjcf, load_arm_urdf, load_mjcf_model
+from jaxtoss.robot.scene import load_scene, scene_xml
+
+__all__ = [
+    "ARM_MODELS",
+    "Arm",
+    "ArmKinematics",
+    "DEFAULT_BASE_POSITIONS",
+    "DEFAULT_TOOL_LENGTH",
+    "DualArm",
+    "GRASP_ROTATIONS",
+    "GraspKinematics",
+    "ToolKinematics",
+    "box_grasp_poses",
+    "dual_grasp_kinematics",
+    "dual_tool_kinematics",
+    "flange_kinematics",
+    "grasp_jacobians",
+    "grasp_matrix",
+    "grasp_pinv",
+    "load_arm_mjcf",
+    "load_arm_urdf",
+    "load_mjcf_model",
+    "load_scene",
+    "make_arm",
+    "object_pose_from_tools",
+    "rpy_to_matrix",
+    "scene_xml",
+    "skew",
+    "tool_kinematics",
+]
