@@ -142,17 +142,26 @@ class CholeskyMixture(NamedTuple):
 class GMRModel(NamedTuple):
     """Precomputed Gaussian mixture regression ``E[x_out | x_in]`` (from ``condition``).
 
+    Queries are evaluated relative to ``center`` (the mean of the input means), which keeps
+    float32 round-off small when the inputs sit far from the origin.
+
     Attributes:
       inputs: the input marginal as a ``CholeskyMixture`` over ``D_in`` dimensions.
+      center: (D_in,) reference point subtracted from every query.
+      whitened_mean: (K, D_in) ``whiten^k (mu_i^k - center)``.
       gain: (K, D_out, D_in) ``S^k = Sigma_oi^k (Sigma_ii^k)^-1`` (Eq. 44, all input columns).
       offset: (K, D_out) ``c^k = mu_o^k - S^k mu_i^k`` (Eq. 44), so that
         ``mu_tilde^k(x) = c^k + S^k x`` (Eq. 9).
+      offset_at_center: (K, D_out) ``c^k + S^k center``.
       cond_cov: (K, D_out, D_out) conditional covariances ``Sigma_oo - S^k Sigma_io``.
     """
 
     inputs: CholeskyMixture
+    center: jax.Array
+    whitened_mean: jax.Array
     gain: jax.Array
     offset: jax.Array
+    offset_at_center: jax.Array
     cond_cov: jax.Array
 
 
@@ -427,27 +436,44 @@ def _condition(gmm: GMM, dims) -> GMRModel:
     gain = jnp.swapaxes(_einsum("kji,kjo->kio", inputs.whiten, half), -1, -2)
     offset = mu_o - _einsum("koi,ki->ko", gain, mu_i)
     cond_cov = s_oo - _einsum("kio,kip->kop", half, half)
-    return GMRModel(inputs, gain, offset, cond_cov)
+    center = jnp.mean(mu_i, axis=0)
+    whitened_mean = _einsum("kij,kj->ki", inputs.whiten, mu_i - center)
+    offset_at_center = offset + _einsum("koi,i->ko", gain, center)
+    return GMRModel(inputs, center, whitened_mean, gain, offset, offset_at_center, cond_cov)
+
+
+def _gmr_terms(model: GMRModel, x):
+    """x: (D_in,) -> whitened residuals z (K, D_in), h^k (K,), mu_tilde^k (K, D_out).
+
+    Two stacked mat-vecs (they become GEMMs under vmap) instead of K small ones.
+    """
+    k, d_out, d_in = model.gain.shape
+    xc = x - model.center
+    z = jnp.dot(model.inputs.whiten.reshape(k * d_in, d_in), xc, precision=_HI)
+    z = z.reshape(k, d_in) - model.whitened_mean
+    h = jax.nn.softmax(model.inputs.log_norm - 0.5 * jnp.sum(z * z, axis=-1))  # Eq. 46
+    mu = jnp.dot(model.gain.reshape(k * d_out, d_in), xc, precision=_HI)
+    return z, h, mu.reshape(k, d_out) + model.offset_at_center  # c^k + S^k x
 
 
 def _regress_one(model: GMRModel, x):
     """x: (D_in,) -> (D_out,) Eq. 9."""
-    h = jax.nn.softmax(_component_log_prob(model.inputs, x))
-    mu_k = model.offset + _einsum("koi,i->ko", model.gain, x)
-    return _einsum("k,ko->o", h, mu_k)
+    _, h, mu = _gmr_terms(model, x)
+    return jnp.dot(h, mu, precision=_HI)
 
 
 def _regress_jac_closed_one(model: GMRModel, x):
     """x: (D_in,) -> ((D_out,), (D_out, D_in)) Eq. 9 and Eq. 44-51, log domain."""
-    inp = model.inputs
-    z = _einsum("kij,kj->ki", inp.whiten, x - inp.mean)
-    h = jax.nn.softmax(inp.log_norm - 0.5 * jnp.sum(z * z, axis=-1))
-    g = -_einsum("kji,kj->ki", inp.whiten, z)  # d log N^k / dx = -Sigma^-1 (x - mu)
-    dh = h[:, None] * (g - _einsum("k,ki->i", h, g))  # Eq. 47 / D
-    mu_k = model.offset + _einsum("koi,i->ko", model.gain, x)  # c^k + S^k x
-    value = _einsum("k,ko->o", h, mu_k)
-    jac = _einsum("ko,ki->oi", mu_k, dh) + _einsum("k,koi->oi", h, model.gain)  # Eq. 44
-    return value, jac
+    z, h, mu = _gmr_terms(model, x)
+    k, d_out, d_in = model.gain.shape
+    g = -jnp.sum(model.inputs.whiten * z[:, :, None], axis=1)  # dlog N^k/dx = -Sigma^-1 (x-mu)
+    value = jnp.dot(h, mu, precision=_HI)
+    h_g = jnp.dot(h, g, precision=_HI)
+    h_gain = jnp.dot(h, model.gain.reshape(k, d_out * d_in), precision=_HI)
+    # Eq. 44 with dh^k/dx = h^k (g^k - sum_j h^j g^j) (Eq. 47 divided through by D):
+    # sum_k mu^k (dh^k)^T = sum_k h^k mu^k (g^k)^T - value (h_g)^T.
+    jac = jnp.dot((h[:, None] * mu).T, g, precision=_HI) - jnp.outer(value, h_g)
+    return value, jac + h_gain.reshape(d_out, d_in)
 
 
 def _regress_jac_auto_one(model: GMRModel, x):
