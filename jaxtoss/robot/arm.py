@@ -40,10 +40,14 @@ __all__ = [
     "ARM_MODELS",
     "Arm",
     "ArmKinematics",
+    "ChainParams",
     "DEFAULT_TOOL_LENGTH",
+    "chain_kinematics",
+    "chain_params",
     "flange_kinematics",
     "make_arm",
     "rpy_to_matrix",
+    "stack_chains",
     "tool_kinematics",
 ]
 
@@ -282,32 +286,86 @@ def _float_dtype(q):
     return q.dtype if jnp.issubdtype(q.dtype, jnp.floating) else jnp.result_type(float)
 
 
-def _joint_frames(arm: Arm, q: jax.Array):
-    """Joint axes z_i and origins o_i, and link 7's frame, all in the base frame."""
+class ChainParams(NamedTuple):
+    """The numbers of an ``Arm`` that its kinematics read; leaves may carry a leading axis
+    (``stack_chains``) so that both arms of a ``DualArm`` run as one batched computation."""
+
+    base_rotation: jax.Array
+    base_position: jax.Array
+    joint_translation: jax.Array
+    joint_rotation: jax.Array
+    flange_translation: jax.Array
+    tool_length: jax.Array
+
+
+def chain_params(arm: Arm) -> ChainParams:
+    """The kinematic parameters of ``arm``."""
+    return ChainParams(*(getattr(arm, name) for name in ChainParams._fields))
+
+
+def stack_chains(arms) -> ChainParams:
+    """Kinematic parameters of several arms stacked on a leading axis."""
+    return jax.tree.map(lambda *x: jnp.stack(x), *(chain_params(a) for a in arms))
+
+
+def _compose(t: jax.Array, m: jax.Array) -> jax.Array:
+    """(..., 3, 4) rigid transforms [R | p]: ``t * m``.
+
+    Written as broadcast products, not ``@``: XLA fuses these into one kernel per joint,
+    while each tiny ``dot`` is a kernel launch of its own (5-8x slower per call on a CPU).
+    """
+    last = jnp.asarray([0.0, 0.0, 0.0, 1.0], t.dtype)
+    out = t[..., :, 3:4] * last
+    for k in range(3):
+        out = out + t[..., :, k : k + 1] * m[..., k : k + 1, :]
+    return out
+
+
+def chain_kinematics(params: ChainParams, q, *, tool: bool, world: bool) -> ArmKinematics:
+    """Pose and geometric Jacobian of the flange or tool frame (pure, unchecked).
+
+    Leaves of ``params`` and ``q`` may carry the same leading axes (e.g. two stacked arms).
+
+    Args:
+      params: the chain (``chain_params`` / ``stack_chains``).
+      q: (..., 7) joint angles.
+      tool: the tool frame (else the flange frame).
+      world: in the world frame (else the base frame).
+
+    Returns:
+      ``ArmKinematics`` with (..., 3, 3), (..., 3), (..., 6, 7) entries.
+    """
     dtype = _float_dtype(q)
     q = jnp.asarray(q, dtype)
-    trans = jnp.asarray(arm.joint_translation, dtype)
-    rots = jnp.asarray(arm.joint_rotation, dtype)
-    cos, sin = jnp.cos(q), jnp.sin(q)
-    rot = None
-    pos = jnp.zeros(3, dtype)
-    axes, origins = [], []
+    p = ChainParams(*(jnp.asarray(x, dtype) for x in params))
+    c, s = jnp.cos(q)[..., None], jnp.sin(q)[..., None]  # (..., 7, 1)
+    x, y, z = p.joint_rotation[..., 0], p.joint_rotation[..., 1], p.joint_rotation[..., 2]
+    # [R_i Rz(q_i) | t_i] for all joints at once: (..., 7, 3, 4)
+    local = jnp.stack([x * c + y * s, y * c - x * s, z, p.joint_translation], axis=-1)
+    if world:
+        frame = jnp.concatenate([p.base_rotation, p.base_position[..., None]], axis=-1)
+    else:
+        frame = jnp.broadcast_to(jnp.eye(3, 4, dtype=dtype), local.shape[:-3] + (3, 4))
+    frames = []
     for i in range(7):
-        if rot is None:  # link 0 is the base frame: skip the identity products
-            pos, rot = pos + trans[i], rots[i]
-        else:
-            pos, rot = pos + rot @ trans[i], rot @ rots[i]
-        x, y, z = rot[:, 0], rot[:, 1], rot[:, 2]
-        rot = jnp.stack([x * cos[i] + y * sin[i], y * cos[i] - x * sin[i], z], axis=1)
-        axes.append(z)
-        origins.append(pos)
-    return jnp.stack(axes, axis=1), jnp.stack(origins, axis=1), rot, pos
-
-
-def _geometric_jacobian(axes, origins, point):
-    """(6, 7) [z_i x (point - o_i); z_i] from (3, 7) axes and origins."""
-    linear = jnp.cross(axes, point[:, None] - origins, axis=0)
-    return jnp.concatenate([linear, axes], axis=0)
+        frame = _compose(frame, local[..., i, :, :])
+        frames.append(frame)
+    offset = p.flange_translation
+    if tool:
+        offset = offset + p.tool_length[..., None] * jnp.asarray([0.0, 0.0, 1.0], dtype)
+    rot = frame[..., :, :3]
+    point = frame[..., :, 3] + jnp.sum(rot * offset[..., None, :], axis=-1)
+    axes = jnp.stack([f[..., :, 2] for f in frames], axis=-1)  # (..., 3, 7)
+    d = point[..., :, None] - jnp.stack([f[..., :, 3] for f in frames], axis=-1)
+    linear = jnp.stack(
+        [
+            axes[..., 1, :] * d[..., 2, :] - axes[..., 2, :] * d[..., 1, :],
+            axes[..., 2, :] * d[..., 0, :] - axes[..., 0, :] * d[..., 2, :],
+            axes[..., 0, :] * d[..., 1, :] - axes[..., 1, :] * d[..., 0, :],
+        ],
+        axis=-2,
+    )
+    return ArmKinematics(rot, point, jnp.concatenate([linear, axes], axis=-2))
 
 
 def flange_kinematics(arm: Arm, q) -> ArmKinematics:
@@ -320,9 +378,7 @@ def flange_kinematics(arm: Arm, q) -> ArmKinematics:
     Returns:
       ``ArmKinematics`` with (3, 3), (3,), (6, 7) entries in the base frame.
     """
-    axes, origins, rot7, pos7 = _joint_frames(arm, q)
-    pos = pos7 + rot7 @ jnp.asarray(arm.flange_translation, rot7.dtype)
-    return ArmKinematics(rot7, pos, _geometric_jacobian(axes, origins, pos))
+    return chain_kinematics(chain_params(arm), q, tool=False, world=False)
 
 
 def tool_kinematics(arm: Arm, q) -> ArmKinematics:
@@ -335,17 +391,7 @@ def tool_kinematics(arm: Arm, q) -> ArmKinematics:
     Returns:
       ``ArmKinematics`` with (3, 3), (3,), (6, 7) entries in the world frame.
     """
-    axes, origins, rot7, pos7 = _joint_frames(arm, q)
-    dtype = rot7.dtype
-    offset = jnp.asarray(arm.flange_translation, dtype) + jnp.asarray(arm.tool_length, dtype) * (
-        jnp.eye(3, dtype=dtype)[2]
-    )
-    pos = pos7 + rot7 @ offset
-    jac = _geometric_jacobian(axes, origins, pos)
-    base_rot = jnp.asarray(arm.base_rotation, dtype)
-    base_pos = jnp.asarray(arm.base_position, dtype)
-    jac = jnp.concatenate([base_rot @ jac[:3], base_rot @ jac[3:]], axis=0)
-    return ArmKinematics(base_rot @ rot7, base_pos + base_rot @ pos, jac)
+    return chain_kinematics(chain_params(arm), q, tool=True, world=True)
 
 
 # The methods call these: one compiled kernel per model and dtype, so eager calls are fast;

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxtoss.resources import asset_path
-from jaxtoss.robot.arm import DEFAULT_TOOL_LENGTH, Arm, _check_q, tool_kinematics
+from jaxtoss.robot.arm import DEFAULT_TOOL_LENGTH, Arm, _check_q, chain_kinematics, stack_chains
 from jaxtoss.robot.grasp import grasp_jacobians, grasp_matrix, object_pose_from_tools
 from jaxtoss.robot.loaders import load_arm_mjcf, load_mjcf_model
 
@@ -248,9 +248,8 @@ def dual_tool_kinematics(robot: DualArm, q: jax.Array) -> ToolKinematics:
       robot: the dual arm.
       q: (14,) joint angles, left arm first.
     """
-    q = jnp.asarray(q)
-    per_arm = [tool_kinematics(arm, q[7 * i : 7 * i + 7]) for i, arm in enumerate(robot.arms)]
-    return ToolKinematics(*(jnp.stack(parts) for parts in zip(*per_arm)))
+    q = jnp.reshape(jnp.asarray(q), (2, 7))
+    return ToolKinematics(*chain_kinematics(stack_chains(robot.arms), q, tool=True, world=True))
 
 
 def dual_grasp_kinematics(robot: DualArm, q: jax.Array) -> GraspKinematics:
