@@ -10,7 +10,7 @@ Everything is a pure function over small ``NamedTuple`` pytrees:
 * ``GMM(weights, means, covariances)``: the mixture, any dimension ``D``.
 * ``GMRModel``: what a regression query needs, precomputed once by ``condition(gmm, in_dims)``
   (input-marginal Cholesky whitening factors, log normalisers, regression gains ``S^k`` and
-  offsets ``c^k`` of Eq. 44). A query is then ``K`` small mat-vecs and a log-sum-exp.
+  offsets ``c^k`` of Eq. 44). A query is then two stacked mat-vecs and a log-sum-exp.
 
 Where this departs from the paper:
 
@@ -34,15 +34,19 @@ Where this departs from the paper:
 * Convergence is scikit-learn's: stop when the change of the mean log-likelihood per sample
   is below ``tol``. ``FitInfo.log_likelihood`` is that of the returned parameters (one extra
   E-step, as scikit-learn's final E-step).
-* An empty component keeps its previous mean and covariance and a weight floored at
-  ``10 * eps``; a covariance whose Cholesky factorisation fails keeps its previous value.
+* An empty component keeps its previous mean and covariance and a tiny positive weight
+  (its count floored at ``10 * eps``, as scikit-learn); a covariance whose Cholesky factorisation fails keeps its previous value.
+
+Cost of a regression query: the public wrappers validate their arguments eagerly (a host
+sync); inside a caller's ``jax.jit`` the checks are skipped, so latency-critical code (the
+throwing map) should call ``regress_with_jacobian`` from its own jitted function.
 
 Float32 and float64 both work; the dtype follows the data. All matrix products use
 ``Precision.HIGHEST`` so that float32 on GPUs does not silently drop to TF32.
 
 References:
-  Bombile & Billard, "Dual-arm control for coordinated fast grabbing and tossing of an object
-  onto a moving target conveyor belt", Eq. 9, 43-51.
+  M. Bombile and A. Billard, "Bimanual dynamic grabbing and tossing of objects onto a moving
+  target", Eq. 9 (GMR), 43 (eta-parameterised GMR), 44-51 (its Jacobian).
 """
 
 from __future__ import annotations
@@ -745,15 +749,29 @@ def _kmeans_pp(key, data: _Data, k: int):
     return centers
 
 
+def _lloyd(data: _Data, centers):
+    """One Lloyd iteration (chunked); an empty cluster keeps its centre.
+
+    Squared distances by the expansion ``|x|^2 - 2 x.c + |c|^2`` (one GEMM per chunk): the data
+    are standardised, and only the arg-min is used.
+    """
+    k, d = centers.shape
+    c2 = jnp.sum(centers**2, axis=-1)
+
+    def step(acc, chunk):
+        x, w = chunk
+        d2 = c2 - 2.0 * jnp.dot(x, centers.T, precision=_HI)  # |x|^2 does not change argmin
+        onehot = jax.nn.one_hot(jnp.argmin(d2, axis=-1), k, dtype=x.dtype) * w[:, None]
+        return (acc[0] + jnp.sum(onehot, axis=0), acc[1] + jnp.dot(onehot.T, x, precision=_HI)), None
+
+    zero = (jnp.zeros((k,), centers.dtype), jnp.zeros((k, d), centers.dtype))
+    (nk, s), _ = lax.scan(step, zero, (data.x, data.w))
+    return jnp.where((nk > 0)[:, None], s / jnp.maximum(nk, 1e-30)[:, None], centers)
+
+
 def _initialize(key, data: _Data, k: int, kmeans_iter: int, reg):
     """k-means++ and Lloyd in standardised space; a GMM from the final hard assignment."""
-    centers = _kmeans_pp(key, data, k)
-
-    def lloyd(_, c):
-        nk, s1, _, _ = _stats_pass(data, c, _hard_resp)
-        return jnp.where((nk > 0)[:, None], c + s1 / jnp.maximum(nk, 1e-30)[:, None], c)
-
-    centers = lax.fori_loop(0, kmeans_iter, lloyd, centers)
+    centers = lax.fori_loop(0, kmeans_iter, lambda _, c: _lloyd(data, c), _kmeans_pp(key, data, k))
     eye = jnp.broadcast_to(jnp.eye(centers.shape[-1], dtype=centers.dtype), (k,) + reg.shape * 2)
     return _m_step(_stats_pass(data, centers, _hard_resp), centers, eye, reg)
 
@@ -775,7 +793,7 @@ def _em(data: _Data, init: GMM, max_iter: int, tol, reg):
         new, ll = e_m(gmm)
         return new, ll, it + 1, jnp.abs(ll - prev) < tol
 
-    state = (init, jnp.asarray(-jnp.inf, dt), jnp.asarray(0), jnp.asarray(False))
+    state = (init, jnp.asarray(-jnp.inf, dt), jnp.asarray(0, jnp.int32), jnp.asarray(False))
     gmm, _, n_iter, converged = lax.while_loop(cond, body, state)
     final_ll = _stats_pass(data, gmm.means, _soft_resp(_factorize(*gmm)))[3] / data.n
     return gmm, final_ll, n_iter, converged
@@ -884,7 +902,7 @@ def fit(
     Args:
       data: (N, D) training points, float32 or float64 (the result has the same dtype).
       n_components: K.
-      key: a PRNG key (k-means++ seeding of every restart).
+      key: a PRNG key; restart ``i`` seeds k-means++ with ``jax.random.split(key, n_init)[i]``.
       max_iter: EM iteration budget per restart.
       tol: stop when the mean log-likelihood per sample changes by less than this.
       reg_covar: added to the covariance diagonals (raw units, as scikit-learn).
@@ -974,7 +992,8 @@ def select_bic(
       data: (N, D) training points.
       candidates: the K to try.
       key: a PRNG key (split over the candidates).
-      sample_weight: (N,) optional non-negative weights.
+      sample_weight: (N,) optional non-negative weights, rescaled to sum to N; the BIC is then
+        ``-2 N (weighted mean log-likelihood) + n_params log N``.
       **fit_kwargs: max_iter, tol, reg_covar, n_init, kmeans_iter, chunk_size for ``fit``.
 
     Returns:
