@@ -3,7 +3,8 @@
 Both run EM from the *same* initial parameters (our k-means++ + Lloyd initialisation, passed
 to scikit-learn as ``weights_init``, ``means_init`` and ``precisions_init``), with the same K,
 data, dtype, ``tol``, ``reg_covar`` and ``max_iter``; both stop on the change of the mean
-log-likelihood per sample. We report compile time and run time apart, iterations, and the
+log-likelihood per sample. We report the first call (compile + run) and a second call (run)
+apart, iterations, and the
 mean log-likelihood on the training and held-out sets; then the time of a BIC sweep
 (``select_bic``) over a list of K, first call (with compilation) and second call.
 
@@ -91,7 +92,7 @@ def _bench_gmr(mx, gmm, args):
     xb = xb + gmm.means[0, :d_in]
     _timed(lambda: f(model, xb))
     runs = [_timed(lambda: f(model, xb))[1] for _ in range(3)]
-    return dict(d_in=d_in, compile_s=t_first - best, single_us=best * 1e6,
+    return dict(d_in=d_in, first_s=t_first, single_us=best * 1e6,
                 per_s=args.gmr_batch / min(runs))  # fmt: skip
 
 
@@ -126,15 +127,15 @@ def main():
     (gmm, info), t_em1 = _timed(lambda: mx.fit_from(train_j, init, **kw))
     (gmm, info), t_em2 = _timed(lambda: mx.fit_from(train_j, init, **kw))
     ours = dict(
-        compile_s=t_em1 - t_em2,
+        first_s=t_em1,
         run_s=t_em2,
         n_iter=int(info.n_iter),
         converged=bool(info.converged),
         ll_train=float(np.mean(np.asarray(mx.log_prob(gmm, train_j), np.float64))),
         ll_test=float(np.mean(np.asarray(mx.log_prob(gmm, test_j), np.float64))),
     )
-    rows = [("jaxtoss init (k-means++ + Lloyd)", t_init1 - t_init2, t_init2, "", "", "")]
-    rows.append(("jaxtoss EM (fit_from)", ours["compile_s"], ours["run_s"], ours["n_iter"],
+    rows = [("jaxtoss init (k-means++ + Lloyd)", t_init1, t_init2, "", "", "")]
+    rows.append(("jaxtoss EM (fit_from)", ours["first_s"], ours["run_s"], ours["n_iter"],
                  ours["ll_train"], ours["ll_test"]))  # fmt: skip
 
     sk = None
@@ -164,12 +165,12 @@ def main():
             ll_train=float(model.score(train)),
             ll_test=float(model.score(test)),
         )
-        rows.append(("sklearn GaussianMixture (same init)", 0.0, t_sk, sk["n_iter"],
+        rows.append(("sklearn GaussianMixture (same init)", t_sk, t_sk, sk["n_iter"],
                      sk["ll_train"], sk["ll_test"]))  # fmt: skip
 
     (_, fit_info), t_fit1 = _timed(lambda: mx.fit(train_j, args.k, key, **kw))
     (_, fit_info), t_fit2 = _timed(lambda: mx.fit(train_j, args.k, key, **kw))
-    rows.append(("jaxtoss fit (init + EM)", t_fit1 - t_fit2, t_fit2, int(fit_info.n_iter),
+    rows.append(("jaxtoss fit (init + EM)", t_fit1, t_fit2, int(fit_info.n_iter),
                  float(fit_info.log_likelihood), ""))  # fmt: skip
 
     bic = None
@@ -180,16 +181,17 @@ def main():
         (_, res), t_b2 = _timed(lambda: mx.select_bic(train_j, cands, key, **bkw))
         bic = dict(candidates=cands, bic=res.bic.tolist(), best=cands[res.best_index],
                    first_s=t_b1, second_s=t_b2)  # fmt: skip
-        rows.append((f"jaxtoss select_bic K in {cands}", t_b1 - t_b2, t_b2, "", "", ""))
+        rows.append((f"jaxtoss select_bic K in {cands}", t_b1, t_b2, "", "", ""))
 
     gmr = _bench_gmr(mx, gmm, args) if args.gmr_batch else None
     if gmr:
-        rows.append((f"GMR single query, D_in={gmr['d_in']} (us)", gmr["compile_s"],
+        rows.append((f"GMR single query, D_in={gmr['d_in']} (us)", gmr["first_s"],
                      gmr["single_us"], "", "", ""))  # fmt: skip
-        rows.append((f"GMR batch {args.gmr_batch} (queries/s)", 0.0, gmr["per_s"], "", "", ""))
+        rows.append((f"GMR batch {args.gmr_batch} (queries/s)", float("nan"), gmr["per_s"], "", "", ""))
 
     print()
-    print(f"{'what':42s} {'compile s':>10s} {'run s':>9s} {'iters':>6s} "
+    print("first s: first call (compile + run); run: a second call (best of 5 for GMR)")
+    print(f"{'what':42s} {'first s':>10s} {'run':>9s} {'iters':>6s} "
           f"{'ll/pt train':>12s} {'ll/pt test':>11s}")  # fmt: skip
     for name, comp, run, it, lltr, llte in rows:
         fmt = lambda v: f"{v:.5f}" if isinstance(v, float) else str(v)  # noqa: E731
