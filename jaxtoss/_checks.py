@@ -60,3 +60,37 @@ def check_range(name: str, value, low: float, high: float):
             f"[{float(np.min(arr)):.6g}, {float(np.max(arr)):.6g}]"
         )
     return value
+
+
+def bucket_size(n: int) -> int:
+    """Padded batch size for a flat batch of ``n``: few distinct sizes, so few compilations.
+
+    Powers of two from 8 to 65536, then multiples of 65536.
+    """
+    if n <= 8:
+        return 8
+    if n <= 65536:
+        return 1 << (n - 1).bit_length()
+    return -(-n // 65536) * 65536
+
+
+def pad_rows(n_pad: int, *arrays_and_fill):
+    """Pad each array's leading axis to ``n_pad`` rows with a fill value.
+
+    Args:
+      n_pad: target number of rows.
+      *arrays_and_fill: pairs ``(array, fill)``; ``fill`` broadcasts to one row.
+
+    Returns:
+      The padded arrays, in order.
+    """
+    import jax.numpy as jnp
+
+    out = []
+    for arr, fill in arrays_and_fill:
+        extra = n_pad - arr.shape[0]
+        if extra:
+            row = jnp.broadcast_to(jnp.asarray(fill, arr.dtype), (extra,) + arr.shape[1:])
+            arr = jnp.concatenate([arr, row])
+        out.append(arr)
+    return out

@@ -1,0 +1,473 @@
+"""Free flight of the released object: quadratic-drag projectile (Eq. 6-8).
+
+The object, released at ``x0`` with velocity ``v0``, obeys Eq. 8 of Bombile & Billard::
+
+    d/dt (x, v) = (v, g - eta * |v| * v),     eta = rho_air * c_D * A / (2 m)   (Eq. 7-8)
+
+with ``g = (0, 0, -9.81)``. There is no closed form for eta > 0, so flights are integrated with
+classical fixed-step RK4 inside ``lax.scan``. The landing point is where the trajectory first
+*descends* through the plane ``z = landing_height``: the scan freezes on the last state above the
+plane, and the crossing inside that step is found by Newton's method on the length ``tau`` of a
+partial RK4 step. The last Newton update is taken with gradients switched on, so derivatives of
+the landing point and time with respect to every float input (release state, eta, plane height)
+are the exact implicit-function derivatives of the discrete flight map (Eq. 8 integrated by RK4),
+including the dependence through the crossing time.
+
+Everything is a pure function of arrays, jit/vmap/grad compatible; public functions broadcast
+over leading batch dimensions by flattening and ``jax.vmap`` at the edge. The precision follows
+the inputs (float32 by default, float64 under ``jax_enable_x64``). Accuracy (tests in
+``tests/test_projectile.py``): with the default step of 20 ms the landing point is within 1e-5 m
+of scipy's DOP853 at rtol 1e-12 in float64 for speeds up to 8 m/s and eta up to 0.3 1/m; in
+float32 rounding limits it to about 1e-5 m.
+
+References:
+  M. Bombile, A. Billard, "Bimanual dynamic grabbing and tossing of objects onto a moving
+  target", Sec. 2.2, Eq. 6-8.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+import functools
+
+from jaxtoss._checks import bucket_size, check_array, check_range, is_traced, pad_rows
+
+__all__ = [
+    "GRAVITY",
+    "DEFAULT_STEP",
+    "DEFAULT_MAX_TIME",
+    "Landing",
+    "Trajectory",
+    "FitResult",
+    "eta_of",
+    "flight_derivative",
+    "rk4_step",
+    "landing",
+    "trajectory",
+    "fit_eta",
+]
+
+GRAVITY = 9.81
+"""Magnitude of the gravitational acceleration (m/s^2); gravity points along -z."""
+
+DEFAULT_STEP = 0.02
+"""RK4 step (s) of the landing search; see the module docstring for the accuracy it gives."""
+
+DEFAULT_MAX_TIME = 3.0
+"""Longest flight (s) searched for a landing; longer flights report ``reached = False``."""
+
+_NEWTON_ITERS = 6
+
+
+class Landing(NamedTuple):
+    """Where and when a flight first descends through the landing plane.
+
+    Attributes:
+      position: (..., 3) landing point; NaN where not ``reached``.
+      time: (...,) flight time from release (s); NaN where not ``reached``.
+      reached: (...,) bool, the plane was crossed downwards within the maximum flight time.
+    """
+
+    position: jax.Array
+    time: jax.Array
+    reached: jax.Array
+
+
+class Trajectory(NamedTuple):
+    """Sampled flight.
+
+    Attributes:
+      position: (..., T, 3) positions at the requested times.
+      velocity: (..., T, 3) velocities at the requested times.
+    """
+
+    position: jax.Array
+    velocity: jax.Array
+
+
+def eta_of(mass, drag_coefficient, area, air_density=1.2):
+    """Aerodynamic parameter of Eq. 8, ``eta = rho c_D A / (2 m)`` (1/m).
+
+    Args:
+      mass: (...,) object mass (kg), positive.
+      drag_coefficient: (...,) drag coefficient c_D (about 1.05 for a cube), non-negative.
+      area: (...,) cross-sectional area A in the direction of motion (m^2), non-negative.
+      air_density: (...,) rho_air (kg/m^3), 1.2 by default.
+
+    Returns:
+      (...,) eta in 1/m.
+
+    Raises:
+      ValueError: non-finite values, non-positive mass, negative c_D, area or density.
+    """
+    for name, value in (("mass", mass), ("drag_coefficient", drag_coefficient),
+                        ("area", area), ("air_density", air_density)):
+        check_array(name, value)
+        check_range(name, value, 0.0, math.inf)
+    if not is_traced(mass) and np.any(np.asarray(mass) <= 0):
+        raise ValueError("mass: must be positive")
+    return (jnp.asarray(air_density) * jnp.asarray(drag_coefficient) * jnp.asarray(area)
+            / (2.0 * jnp.asarray(mass)))
+
+
+# --------------------------------------------------------------------------------------------
+# Kernels on one flight. ``state`` is (2, d): row 0 position, row 1 velocity, d = 2 (planar
+# (r, z), used by jaxtoss.shooting) or d = 3; gravity acts on the last coordinate.
+
+
+def _safe_norm(v):
+    sq = jnp.sum(v * v, axis=-1, keepdims=True)
+    pos = sq > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
+
+
+def flight_derivative(state, eta):
+    """Right-hand side of Eq. 8.
+
+    Args:
+      state: (2, d) position (row 0) and velocity (row 1); d = 2 (r, z) or 3 (x, y, z).
+      eta: () drag parameter (1/m).
+
+    Returns:
+      (2, d) time derivative.
+    """
+    v = state[1]
+    gravity = jnp.zeros_like(v).at[-1].set(-GRAVITY)
+    return jnp.stack([v, gravity - eta * _safe_norm(v) * v])
+
+
+def rk4_step(state, eta, h):
+    """One classical Runge-Kutta step of Eq. 8.
+
+    Args:
+      state: (2, d) position and velocity.
+      eta: () drag parameter.
+      h: () step length (s); may be a traced value (used for partial steps).
+
+    Returns:
+      (2, d) state after ``h``.
+    """
+    k1 = flight_derivative(state, eta)
+    k2 = flight_derivative(state + 0.5 * h * k1, eta)
+    k3 = flight_derivative(state + 0.5 * h * k2, eta)
+    k4 = flight_derivative(state + h * k3, eta)
+    return state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def first_crossing(state0, eta, level, *, axis, descending, step, max_time):
+    """First crossing of ``state[0, axis] = level`` in the given direction.
+
+    Integrates with fixed RK4 steps, freezes on the last state before the crossing, then solves
+    for the partial step ``tau`` with Newton's method (the last update differentiable).
+
+    Args:
+      state0: (2, d) release state.
+      eta: () drag parameter.
+      level: () crossing level of coordinate ``axis`` of the position.
+      axis: static int, which position coordinate.
+      descending: static bool; True: from above ``level`` to at-or-below it; False: upwards.
+      step: static float, RK4 step (s).
+      max_time: static float, longest flight searched (s).
+
+    Returns:
+      ``(state, time, reached)``: (2, d) state at the crossing, () time, () bool.
+    """
+    n_steps = int(math.ceil(max_time / step))
+    dtype = state0.dtype
+    h = jnp.asarray(step, dtype)
+    sign = 1.0 if descending else -1.0
+
+    def side(s):  # > 0 before the crossing, <= 0 at or after it
+        return sign * (s[0, axis] - level)
+
+    def hermite_peak(s0, s1):
+        # Peak of ``side`` inside a step where its rate turns from + to -, from the cubic
+        # Hermite interpolant of the coordinate (error O(h^4), as RK4 itself).
+        c0, c1 = sign * (s0[0, axis] - level), sign * (s1[0, axis] - level)
+        d0, d1 = sign * s0[1, axis], sign * s1[1, axis]
+        u = jnp.clip(d0 / jnp.where(d0 > d1, d0 - d1, 1.0), 0.0, 1.0)
+        h00, h10 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u
+        h01, h11 = -2 * u**3 + 3 * u**2, u**3 - u**2
+        return h00 * c0 + h10 * h * d0 + h01 * c1 + h11 * h * d1
+
+    def body(carry, _):
+        s, t, done = carry
+        s_next = rk4_step(s, eta, h)
+        f0, f1 = side(s), side(s_next)
+        cross = (f0 > 0) & (f1 <= 0)
+        # A flight that rises above the level and falls back within one step, both ends at or
+        # below it (e.g. a steep lob whose apex barely clears the plane).
+        touch = (f0 <= 0) & (f1 <= 0) & (sign * s[1, axis] > 0) & (sign * s_next[1, axis] < 0)
+        touch &= hermite_peak(s, s_next) > 0
+        hit = (~done) & (cross | touch)
+        done_next = done | hit
+        s = jnp.where(done_next, s, s_next)
+        t = jnp.where(done_next, t, t + h)
+        return (s, t, done_next), None
+
+    init = (state0, jnp.zeros((), dtype), jnp.zeros((), bool))
+    (s_k, t_k, reached), _ = jax.lax.scan(body, init, None, length=n_steps)
+
+    def residual(tau, s_k=s_k, eta=eta, level=level):
+        return sign * (rk4_step(s_k, eta, tau)[0, axis] - level)
+
+    # Newton on tau in [0, h]. Descending through a height the residual is concave in tau, so
+    # Newton started at the step's end (residual <= 0) converges monotonically to the last,
+    # descending root even when the apex lies inside the step. Upwards (the r coordinate of
+    # jaxtoss.shooting, monotone) it starts from the linear interpolation of the end points.
+    if descending:
+        tau = jnp.broadcast_to(h, ())
+    else:
+        s_ng = jax.lax.stop_gradient(s_k)
+        f0 = side(s_ng)
+        f1 = side(rk4_step(s_ng, jax.lax.stop_gradient(eta), h))
+        tau = jax.lax.stop_gradient(jnp.clip(h * f0 / jnp.where(f0 > f1, f0 - f1, 1.0), 0.0, h))
+
+    def newton(tau, consts=None):
+        f, df = jax.jvp(lambda t: residual(t, *(consts or ())), (tau,), (jnp.ones_like(tau),))
+        df = jnp.where(jnp.abs(df) > 0, df, 1.0)
+        return jnp.clip(tau - f / df, 0.0, h)
+
+    # Iterate on gradient-free copies, so that no tangents are carried through the loop.
+    consts = jax.lax.stop_gradient((s_k, eta, level))
+    tau = jax.lax.fori_loop(0, _NEWTON_ITERS, lambda _, t: newton(t, consts), tau)
+    # Two final, differentiable Newton updates started at the root: the first carries the exact
+    # implicit-function derivative d tau / d inputs = -(d f / d inputs) / (d f / d tau), the
+    # second makes second derivatives exact as well (jaxtoss.shooting needs Hessians).
+    tau = newton(newton(tau))
+    return rk4_step(s_k, eta, tau), t_k + tau, reached
+
+
+# --------------------------------------------------------------------------------------------
+# Public, broadcasting entry points.
+
+
+def _result_dtype(*xs):
+    return jnp.result_type(*(jnp.asarray(x) for x in xs), jnp.float32)
+
+
+def landing(release_position, release_velocity, eta, landing_height=0.0, *,
+            step=DEFAULT_STEP, max_time=DEFAULT_MAX_TIME):
+    """Landing point and flight time of released objects (Eq. 8).
+
+    Args:
+      release_position: (..., 3) release position (m).
+      release_velocity: (..., 3) release velocity (m/s).
+      eta: (...,) drag parameter (1/m), >= 0.
+      landing_height: (...,) height z of the landing plane (m).
+      step: RK4 step (s), static.
+      max_time: longest flight searched (s), static.
+
+    Returns:
+      ``Landing(position (..., 3), time (...,), reached (...,))``, the batch shape being the
+      broadcast of the inputs' leading shapes. Where the flight does not descend through the
+      plane within ``max_time`` (or an input is not finite, or eta < 0), ``reached`` is False and
+      position and time are NaN.
+
+    Raises:
+      ValueError: in eager mode, wrong trailing shapes of the release state.
+    """
+    check_array("release_position", release_position, last_dims=(3,), finite=False)
+    check_array("release_velocity", release_velocity, last_dims=(3,), finite=False)
+    dtype = _result_dtype(release_position, release_velocity, eta, landing_height)
+    x0 = jnp.asarray(release_position, dtype)
+    v0 = jnp.asarray(release_velocity, dtype)
+    eta = jnp.asarray(eta, dtype)
+    z = jnp.asarray(landing_height, dtype)
+    batch = jnp.broadcast_shapes(x0.shape[:-1], v0.shape[:-1], eta.shape, z.shape)
+    x0 = jnp.broadcast_to(x0, batch + (3,)).reshape(-1, 3)
+    v0 = jnp.broadcast_to(v0, batch + (3,)).reshape(-1, 3)
+    eta = jnp.broadcast_to(eta, batch).reshape(-1)
+    z = jnp.broadcast_to(z, batch).reshape(-1)
+    n = x0.shape[0]
+    x0, v0, eta, z = pad_rows(bucket_size(n), (x0, 0.0), (v0, 0.0), (eta, 0.0), (z, -1.0))
+    pos, t, ok = _landing_flat(x0, v0, eta, z, step=step, max_time=max_time)
+    return Landing(pos[:n].reshape(batch + (3,)), t[:n].reshape(batch), ok[:n].reshape(batch))
+
+
+@functools.partial(jax.jit, static_argnames=("step", "max_time"))
+def _landing_flat(x0, v0, eta, z, *, step, max_time):
+    def one(x0, v0, eta, z):
+        valid = jnp.all(jnp.isfinite(x0)) & jnp.all(jnp.isfinite(v0)) & jnp.isfinite(z)
+        valid &= jnp.isfinite(eta) & (eta >= 0)
+        # Feed finite stand-ins where invalid so that no NaN enters the scan or its gradient.
+        x0s = jnp.where(valid, x0, 0.0)
+        v0s = jnp.where(valid, v0, 0.0)
+        etas = jnp.where(valid, eta, 0.0)
+        zs = jnp.where(valid, z, 1.0)
+        s, t, reached = first_crossing(jnp.stack([x0s, v0s]), etas, zs, axis=2,
+                                       descending=True, step=step, max_time=max_time)
+        ok = reached & valid
+        pos = s[0].at[2].set(zs)  # exactly on the plane (the Newton residual is ~1e-16)
+        return jnp.where(ok, pos, jnp.nan), jnp.where(ok, t, jnp.nan), ok
+
+    return jax.vmap(one)(x0, v0, eta, z)
+
+
+_MAX_SUBSTEP = 2.5e-3
+
+
+def trajectory(release_position, release_velocity, eta, times, *, substeps=None):
+    """Positions and velocities of the flight at given times after release (Eq. 8).
+
+    Between consecutive sample times (and from 0 to the first one) the flight is integrated with
+    ``substeps`` equal RK4 steps.
+
+    Args:
+      release_position: (..., 3) release position (m).
+      release_velocity: (..., 3) release velocity (m/s).
+      eta: (...,) drag parameter (1/m).
+      times: (T,) non-decreasing times since release (s), >= 0.
+      substeps: static int, RK4 steps per sample interval. ``None`` chooses the smallest count
+        that keeps every step at most 2.5 ms; that needs concrete ``times`` (pass it explicitly
+        under jit).
+
+    Returns:
+      ``Trajectory(position (..., T, 3), velocity (..., T, 3))``.
+
+    Raises:
+      ValueError: wrong shapes, non-finite or decreasing or negative times (eager), or
+        ``substeps=None`` with traced times.
+    """
+    check_array("release_position", release_position, last_dims=(3,))
+    check_array("release_velocity", release_velocity, last_dims=(3,))
+    check_array("eta", eta)
+    check_array("times", times)
+    if substeps is None:
+        if is_traced(times):
+            raise ValueError("substeps: must be given when times is traced (inside jit)")
+        t = np.asarray(times, dtype=float)
+        gaps = np.diff(np.concatenate([[0.0], t.reshape(-1)]))
+        substeps = max(1, int(math.ceil(float(np.max(gaps, initial=0.0)) / _MAX_SUBSTEP)))
+    if not is_traced(times):
+        t = np.asarray(times, dtype=float)
+        if t.ndim != 1:
+            raise ValueError(f"times: expected shape (T,), got {t.shape}")
+        if np.any(t < 0) or np.any(np.diff(t) < 0):
+            raise ValueError("times: must be non-negative and non-decreasing")
+    dtype = _result_dtype(release_position, release_velocity, eta, times)
+    x0 = jnp.asarray(release_position, dtype)
+    v0 = jnp.asarray(release_velocity, dtype)
+    eta = jnp.asarray(eta, dtype)
+    times = jnp.asarray(times, dtype)
+    batch = jnp.broadcast_shapes(x0.shape[:-1], v0.shape[:-1], eta.shape)
+    x0 = jnp.broadcast_to(x0, batch + (3,)).reshape(-1, 3)
+    v0 = jnp.broadcast_to(v0, batch + (3,)).reshape(-1, 3)
+    eta = jnp.broadcast_to(eta, batch).reshape(-1)
+    gaps = jnp.diff(times, prepend=jnp.zeros((1,), dtype))
+
+    def one(x0, v0, eta):
+        def sample(s, gap):
+            h = gap / substeps
+            s = jax.lax.fori_loop(0, substeps, lambda _, s: rk4_step(s, eta, h), s)
+            return s, s
+
+        _, states = jax.lax.scan(sample, jnp.stack([x0, v0]), gaps)
+        return states[:, 0], states[:, 1]
+
+    pos, vel = jax.vmap(one)(x0, v0, eta)
+    n = times.shape[0]
+    return Trajectory(pos.reshape(batch + (n, 3)), vel.reshape(batch + (n, 3)))
+
+
+class FitResult(NamedTuple):
+    """Identified free-flight parameters of one recorded flight.
+
+    Attributes:
+      eta: () identified drag parameter (1/m).
+      release_position: (3,) position at the first sample time.
+      release_velocity: (3,) velocity at the first sample time.
+      rms_residual: () root-mean-square position residual of the fit (m).
+      iterations: () optimiser iterations used.
+    """
+
+    eta: jax.Array
+    release_position: jax.Array
+    release_velocity: jax.Array
+    rms_residual: jax.Array
+    iterations: jax.Array
+
+
+def fit_eta(times, positions, *, eta_init=0.05, max_iter=200, tol=1e-10, substeps=None):
+    """Identify eta and the release state from one recorded, noisy flight.
+
+    Least squares on the positions, ``min sum_i |x(t_i; x0, v0, eta) - p_i|^2``, by gradient
+    descent through the differentiable rollout (``optax.lbfgs`` with its zoom line search).
+    The initial guess of ``(x0, v0)`` comes from a quadratic polynomial fit of the samples, eta
+    is optimised as ``softplus`` of a free variable so that it stays positive.
+
+    Args:
+      times: (T,) increasing sample times (s); the release state is fitted at ``times[0]``.
+      positions: (T, 3) measured positions (m), T >= 4.
+      eta_init: initial guess of eta (1/m).
+      max_iter: optimiser iteration budget.
+      tol: stop when the gradient norm falls below this (in scaled units).
+      substeps: RK4 steps per sample interval, as in ``trajectory``.
+
+    Returns:
+      ``FitResult``.
+
+    Raises:
+      ValueError: wrong shapes, non-finite samples, fewer than 4 samples, non-increasing times.
+    """
+    check_array("times", times)
+    check_array("positions", positions, last_dims=(3,))
+    t = np.asarray(times, dtype=float)
+    p = np.asarray(positions, dtype=float)
+    if t.ndim != 1 or p.shape != (t.shape[0], 3):
+        raise ValueError(f"positions: expected shape ({t.shape[0]}, 3) for {t.shape} times, "
+                         f"got {p.shape}")
+    if t.shape[0] < 4:
+        raise ValueError("times: need at least 4 samples to identify eta")
+    if np.any(np.diff(t) <= 0):
+        raise ValueError("times: must be strictly increasing")
+    rel_t = t - t[0]
+    if substeps is None:
+        substeps = max(1, int(math.ceil(float(np.max(np.diff(rel_t))) / _MAX_SUBSTEP)))
+    coef = np.polyfit(rel_t, p, 2)  # (3, 3): rows t^2, t, 1
+    dtype = _result_dtype(positions)
+    params0 = {
+        "x0": jnp.asarray(coef[2], dtype),
+        "v0": jnp.asarray(coef[1], dtype),
+        "raw_eta": jnp.asarray(np.log(np.expm1(max(eta_init, 1e-6))), dtype),
+    }
+    rel_t = jnp.asarray(rel_t, dtype)
+    target = jnp.asarray(p, dtype)
+    n = target.shape[0]
+
+    def loss(params):
+        eta = jax.nn.softplus(params["raw_eta"])
+        traj = trajectory(params["x0"], params["v0"], eta, rel_t, substeps=substeps)
+        return jnp.sum((traj.position - target) ** 2) / n
+
+    solver = optax.lbfgs()
+    value_and_grad = optax.value_and_grad_from_state(loss)
+
+    @jax.jit
+    def run(params):
+        def step(carry):
+            params, state, _, it = carry
+            value, grad = value_and_grad(params, state=state)
+            updates, state = solver.update(grad, state, params, value=value, grad=grad,
+                                           value_fn=loss)
+            params = optax.apply_updates(params, updates)
+            return params, state, optax.tree.norm(grad), it + 1
+
+        def cond(carry):
+            _, _, gnorm, it = carry
+            return (it < max_iter) & (gnorm > tol)
+
+        init = (params, solver.init(params), jnp.asarray(jnp.inf, dtype), jnp.zeros((), int))
+        params, _, _, it = jax.lax.while_loop(cond, step, init)
+        return params, it
+
+    params, it = run(params0)
+    rms = jnp.sqrt(loss(params))
+    return FitResult(jax.nn.softplus(params["raw_eta"]), params["x0"], params["v0"], rms, it)
