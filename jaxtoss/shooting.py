@@ -41,6 +41,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 import functools
 
@@ -55,6 +56,7 @@ __all__ = [
     "min_speed_release",
     "two_stage_release",
     "DEFAULT_MAX_SPEED",
+    "sample_sector",
 ]
 
 DEFAULT_MAX_SPEED = 15.0
@@ -379,3 +381,34 @@ def _two_stage_flat(x, eta, *, kappa, angle_grid, golden_iterations, speed_itera
         return v, theta, phi, t, ok, err
 
     return jax.vmap(one)(x, eta)
+
+
+def sample_sector(n, reach, half_angle, *, radial="uniform", seed=0):
+    """Relative landing points in a spherical sector about +x (the domain of Sec. 4.1.2).
+
+    Args:
+      n: number of points.
+      reach: ``(low, high)`` distance from the release point (m).
+      half_angle: cone half-angle about +x (rad); directions are uniform on the spherical cap.
+      radial: ``"uniform"`` in reach (even coverage of short tosses) or ``"volume"`` (uniform
+        in the sector's volume).
+      seed: numpy random seed.
+
+    Returns:
+      (n, 3) float64 numpy array.
+
+    Raises:
+      ValueError: unknown ``radial``.
+    """
+    rng = np.random.default_rng(seed)
+    lo, hi = reach
+    if radial == "volume":
+        rho = np.cbrt(rng.uniform(lo**3, hi**3, n))
+    elif radial == "uniform":
+        rho = rng.uniform(lo, hi, n)
+    else:
+        raise ValueError(f"radial: expected 'uniform' or 'volume', got {radial!r}")
+    a = np.arccos(rng.uniform(np.cos(half_angle), 1.0, n))
+    b = rng.uniform(0.0, 2.0 * np.pi, n)
+    d = np.stack([np.cos(a), np.sin(a) * np.cos(b), np.sin(a) * np.sin(b)], axis=-1)
+    return rho[:, None] * d
