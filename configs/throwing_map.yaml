@@ -1,0 +1,39 @@
+# Inverse throwing map (Sec. 4.1, jaxtoss.throwing_map): train on 2/3 of the shooting dataset,
+# validate on 1/3 (split by position index, the same split for every eta).
+# python experiments/train_throwing_map.py [key=value ...]
+defaults:
+  - mixture: default        # EM options (max_iter, tol, reg_covar, n_init, kmeans_iter, ...)
+  - _self_
+
+dataset: data/shooting/dataset.npz   # from experiments/make_shooting_dataset.py
+train_fraction: 0.6666667   # of the positions; the rest is the held-out set
+split_seed: 0
+seed: 0                     # EM seeding
+x64: false
+
+parameterisation: similarity   # similarity | planar | cartesian (see jaxtoss.throwing_map)
+# K: the candidates are fitted on sweep_rows training rows and scored on a validation slice
+# carved out of the *training* positions (validation_fraction); the held-out 1/3 is only used
+# for the final report. selection: "heldout" (lowest validation velocity RMSE) or "bic".
+n_components: [20, 40, 60, 80]
+selection: heldout
+validation_fraction: 0.1
+sweep_rows: 300000
+validation_rows: 20000
+
+# Parameterisation comparison at equal K (trained on sweep_rows, scored on compare_rows of the
+# held-out set); an empty list skips it.
+compare:
+  parameterisations: [similarity, planar, cartesian]
+  n_components: 40
+  rows: 20000
+
+# Final model: all training rows at the selected K (max_train_rows caps them; null = all).
+max_train_rows: null
+eval_chunk: 65536
+figures: true
+model_name: throwing_map.npz
+
+hydra:
+  run:
+    dir: outputs/throwing_map/${now:%Y-%m-%d_%H-%M-%S}

@@ -1,0 +1,134 @@
+"""Benchmark of the inverse throwing map: jitted predict + Jacobian, single query and batched.
+
+Needs only jax, numpy (and scipy through jax); no Hydra, no matplotlib, no dataset. Loads the
+shipped model (``ThrowingMap.default()``, or ``--model file.npz``) and times:
+
+* single query: ``jax.jit`` of ``predict_and_jacobian`` for one point (value (3,) and
+  Jacobian (3, 3)), the model closed over (a constant of the compiled program) and passed as
+  an argument (a pytree); also the outputs packed into one (12,) array, and ``predict`` alone.
+  Median of ``--repeats`` rounds of ``--calls`` calls, in microseconds; compile time apart.
+* batched: ``jit`` of ``predict_and_jacobian`` over ``(B, 3)`` random domain points for B in
+  ``--batches`` (default 1e3 .. 1e6 on a CPU, up to 1e7 on a GPU), queries per second
+  (median of the timed calls), compile time apart.
+
+    python experiments/bench_throwing_map.py            # CPU or GPU, whatever jax picks
+    python experiments/bench_throwing_map.py --json out.json --x64
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def _parse():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--model", help="model .npz (default: the shipped asset)")
+    p.add_argument("--calls", type=int, default=2000, help="calls per timing round (single)")
+    p.add_argument("--repeats", type=int, default=7, help="timing rounds")
+    p.add_argument("--batches", help="comma-separated batch sizes")
+    p.add_argument("--x64", action="store_true", help="float64 (default float32)")
+    p.add_argument("--json", help="also write the results here")
+    return p.parse_args()
+
+
+def _points(tm, n, seed=0, dtype=np.float32):
+    rng = np.random.default_rng(seed)
+    lo, hi = tm.reach_range
+    reach = rng.uniform(lo, hi, n)
+    a = np.arccos(rng.uniform(math.cos(tm.cone_half_angle), 1.0, n))
+    b = rng.uniform(0, 2 * np.pi, n)
+    d = np.stack([np.cos(a), np.sin(a) * np.cos(b), np.sin(a) * np.sin(b)], -1)
+    return (reach[:, None] * d).astype(dtype), rng.uniform(*tm.eta_range, n).astype(dtype)
+
+
+def _single(fn, args, calls, repeats):
+    t = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    compile_s = time.perf_counter() - t
+    rounds = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for _ in range(calls):
+            out = fn(*args)
+        jax.block_until_ready(out)
+        rounds.append((time.perf_counter() - t) / calls * 1e6)
+    return {"compile_s": compile_s, "median_us": statistics.median(rounds), "min_us": min(rounds)}
+
+
+def _batched(fn, args, n, repeats):
+    t = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    compile_s = time.perf_counter() - t
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t)
+    med = statistics.median(times)
+    return {"batch": n, "compile_s": compile_s, "median_s": med, "queries_per_s": n / med}
+
+
+def main():
+    args = _parse()
+    if args.x64:
+        jax.config.update("jax_enable_x64", True)
+    from jaxtoss.throwing_map import ThrowingMap
+
+    dtype = np.float64 if args.x64 else np.float32
+    tm = ThrowingMap.load(args.model) if args.model else ThrowingMap.default()
+    tm = tm.astype(dtype)
+    dev = jax.devices()[0]
+    gpu = jax.default_backend() != "cpu"
+    info = {"device": dev.device_kind, "backend": jax.default_backend(), "jax": jax.__version__,
+            "cpu": platform.processor() or platform.machine(), "dtype": np.dtype(dtype).name,
+            "parameterisation": tm.parameterisation, "n_components": tm.n_components}
+    print(json.dumps(info))
+    x, e = _points(tm, 1, dtype=dtype)
+    x1, e1 = jnp.asarray(x[0]), jnp.asarray(e[0])
+
+    single = {
+        "predict_and_jacobian, model closed over": jax.jit(
+            lambda x, e: tm.predict_and_jacobian(x, e)),
+        "predict_and_jacobian, model as argument": jax.jit(
+            lambda tm, x, e: tm.predict_and_jacobian(x, e)),
+        "predict_and_jacobian packed (12,), closed over": jax.jit(
+            lambda x, e: jnp.concatenate([a.reshape(-1) for a in tm.predict_and_jacobian(x, e)])),
+        "predict only, closed over": jax.jit(lambda x, e: tm.predict(x, e)),
+        "no-op jit (dispatch floor)": jax.jit(lambda x, e: x + e),
+    }
+    results = {"info": info, "single": {}, "batched": []}
+    print(f"\nsingle query ({args.repeats} rounds of {args.calls} calls; median, min in us)")
+    for name, fn in single.items():
+        a = (tm, x1, e1) if "as argument" in name else (x1, e1)
+        r = _single(fn, a, args.calls, args.repeats)
+        results["single"][name] = r
+        print(f"  {name:52s} {r['median_us']:8.2f} {r['min_us']:8.2f}   "
+              f"compile {r['compile_s']:.2f} s")
+
+    sizes = ([int(float(s)) for s in args.batches.split(",")] if args.batches else
+             [10**3, 10**4, 10**5, 10**6] + ([10**7] if gpu else []))
+    batched = jax.jit(lambda x, e: tm.predict_and_jacobian(x, e))
+    print("\nbatched predict_and_jacobian (queries/s, median of timed calls)")
+    for n in sizes:
+        xb, eb = _points(tm, n, seed=1, dtype=dtype)
+        xb, eb = jax.device_put(xb), jax.device_put(eb)
+        r = _batched(batched, (xb, eb), n, 5 if n >= 10**6 else 10)
+        results["batched"].append(r)
+        print(f"  B = {n:>9,d}: {r['queries_per_s']:12.4g} /s   ({r['median_s'] * 1e3:8.3f} ms, "
+              f"compile {r['compile_s']:.2f} s)")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

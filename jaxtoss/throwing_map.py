@@ -1,0 +1,806 @@
+"""Learned inverse throwing map (Sec. 4.1, Eq. 9-12, 43-51): landing point and eta -> velocity.
+
+``ThrowingMap`` predicts the minimum-speed release velocity ``v_r(x_bar, eta)`` (Eq. 9 / 43) for
+a landing point ``x_bar`` relative to the release point, and its Jacobian ``dv_r / dx_bar``
+(the ``J_vr`` of Eq. 11; Appendix 9.1). It is a Gaussian mixture regression (GMR,
+``jaxtoss.mixture``) trained on minimum-speed shooting solutions (``jaxtoss.shooting``).
+
+Three parameterisations of the regression are implemented (``PARAMETERISATIONS``); the
+comparison is in ``docs/throwing_map.md``:
+
+* ``"cartesian"``: the paper's model, GMR input ``(x, y, z, eta)``, output ``(v_x, v_y, v_z)``.
+* ``"planar"``: the planar reduction of Fig. 4, input ``(r, z, eta)`` with
+  ``r = |(x, y)|``, output ``(theta, speed)``; the velocity is rebuilt in 3-D with the azimuth
+  ``phi = atan2(y, x)``: ``v = speed (cos theta cos phi, cos theta sin phi, sin theta)``.
+* ``"similarity"`` (the shipped model): the planar reduction with the scaling of Eq. 8.
+  Writing lengths in units of the reach ``rho = |x_bar|`` and times in units of
+  ``sqrt(rho / g)`` turns Eq. 8 into ``dv'/dt' = -e_z - (eta rho) |v'| v'``: the
+  dimensionless minimum-speed solution depends only on the elevation
+  ``alpha = atan2(z, r)`` and the drag number ``s = eta rho``. The GMR input is therefore
+  ``(alpha, s)`` (two dimensions instead of three or four) and the outputs are the corrections
+  to the drag-free optimum of Eq. 12, which in these variables reads
+  ``speed^2 = g (rho + z)`` and ``theta = pi / 4 + alpha / 2``::
+
+      u     = log(speed^2 / (g (rho + z)))          (0 without drag)
+      delta = theta - (pi / 4 + alpha / 2)          (0 without drag)
+
+  Both are smooth, small, and vanish on the line ``s = 0``; the release velocity is rebuilt
+  from them exactly (azimuth as in ``"planar"``).
+
+In every case the GMR inputs and outputs are standardised (training mean and standard
+deviation) before EM, and the GMR Jacobian (closed form, Eq. 44-51) is chained with the
+autodiff Jacobians of the (exact) coordinate changes.
+
+Domain: ``in_domain`` holds where inputs are finite, eta lies in ``eta_range``, the reach in
+``reach_range`` and the direction within ``cone_half_angle`` of +x (tolerance ``DOMAIN_TOL``
+relative). Jitted code gets values everywhere plus the flag (``query``); the eager helpers
+(``predict``, ``jacobian``, ``predict_and_jacobian`` called with concrete arrays) raise
+``ValueError`` naming the offending argument. We do not add an input-likelihood test: in the
+similarity variables the training data cover the whole rectangle
+``alpha in [-cone, cone]`` x ``s in [0, eta_max rho_max]`` that the explicit checks admit.
+
+``refine`` corrects a velocity by Newton steps on the landing error through the differentiable
+rollout ``jaxtoss.projectile.landing`` (least-norm update of the full velocity), so that the
+release lands within 1 mm.
+
+References:
+  M. Bombile, A. Billard, "Bimanual dynamic grabbing and tossing of objects onto a moving
+  target", Sec. 4.1 (Eq. 9-12, Fig. 4), Eq. 43 (eta-parameterised GMR), Appendix 9.1 (Eq. 44-51).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import math
+import os
+import pathlib
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxtoss import mixture
+from jaxtoss._checks import check_array, is_traced
+from jaxtoss.projectile import DEFAULT_MAX_TIME, DEFAULT_STEP, GRAVITY, landing
+
+__all__ = [
+    "PARAMETERISATIONS",
+    "DOMAIN_TOL",
+    "ThrowingMap",
+    "RefineResult",
+    "features",
+    "targets",
+    "train",
+    "evaluate",
+    "landing_errors",
+    "refine",
+]
+
+PARAMETERISATIONS = ("similarity", "planar", "cartesian")
+"""GMR parameterisations: see the module docstring."""
+
+DOMAIN_TOL = 1e-6
+"""Relative tolerance of the domain checks (eta, reach, cone)."""
+
+_FORMAT = "jaxtoss.throwing_map"
+_VERSION = 1
+_ARRAY_KEYS = ("in_loc", "in_scale", "out_loc", "out_scale")
+_N_IN = {"similarity": 2, "planar": 3, "cartesian": 4}
+_N_OUT = {"similarity": 2, "planar": 2, "cartesian": 3}
+
+
+# --------------------------------------------------------------------------------------------
+# Coordinate changes (one point; vmapped at the edge)
+
+
+def _safe_sqrt(a, floor=1e-30):
+    return jnp.sqrt(jnp.maximum(a, floor))
+
+
+def _polar(x):
+    """x: (3,) -> (rho, r, z, alpha, phi), finite for every finite x."""
+    r = _safe_sqrt(x[0] ** 2 + x[1] ** 2)
+    rho = _safe_sqrt(x[0] ** 2 + x[1] ** 2 + x[2] ** 2)
+    return rho, r, x[2], jnp.arctan2(x[2], r), jnp.arctan2(x[1], x[0])
+
+
+def _features_one(parameterisation, x, eta):
+    """x: (3,), eta: () -> (D_in,) raw GMR input."""
+    rho, r, z, alpha, _ = _polar(x)
+    if parameterisation == "similarity":
+        return jnp.stack([alpha, eta * rho])
+    if parameterisation == "planar":
+        return jnp.stack([r, z, eta])
+    return jnp.concatenate([x, eta[None]])
+
+
+def _targets_one(parameterisation, x, eta, v):
+    """x: (3,), eta: (), v: (3,) release velocity -> (D_out,) raw GMR output."""
+    if parameterisation == "cartesian":
+        return v
+    speed = jnp.linalg.norm(v)
+    theta = jnp.arctan2(v[2], jnp.hypot(v[0], v[1]))
+    if parameterisation == "planar":
+        return jnp.stack([theta, speed])
+    rho, _, z, alpha, _ = _polar(x)
+    u = jnp.log(speed**2 / (GRAVITY * (rho + z)))
+    return jnp.stack([u, theta - (0.25 * math.pi + 0.5 * alpha)])
+
+
+def _decode_one(parameterisation, x, y):
+    """x: (3,), y: (D_out,) raw GMR output -> (3,) release velocity."""
+    if parameterisation == "cartesian":
+        return y
+    rho, _, z, alpha, phi = _polar(x)
+    if parameterisation == "planar":
+        theta, speed = y[0], y[1]
+    else:
+        speed = _safe_sqrt(GRAVITY * (rho + z)) * jnp.exp(0.5 * y[0])
+        theta = 0.25 * math.pi + 0.5 * alpha + y[1]
+    c = jnp.cos(theta)
+    return speed * jnp.stack([c * jnp.cos(phi), c * jnp.sin(phi), jnp.sin(theta)])
+
+
+def features(parameterisation: str, relative_landing, eta) -> jax.Array:
+    """GMR input of a parameterisation.
+
+    Args:
+      parameterisation: one of ``PARAMETERISATIONS``.
+      relative_landing: (..., 3) landing point relative to the release point (m).
+      eta: (...,) drag parameter (1/m).
+
+    Returns:
+      (..., D_in) raw (unstandardised) GMR inputs.
+    """
+    _check_parameterisation(parameterisation)
+    x, eta, batch = _broadcast(relative_landing, eta)
+    out = jax.vmap(functools.partial(_features_one, parameterisation))(x, eta)
+    return out.reshape(batch + out.shape[-1:])
+
+
+def targets(parameterisation: str, relative_landing, eta, velocity) -> jax.Array:
+    """GMR output of a parameterisation (what the training data become).
+
+    Args:
+      parameterisation: one of ``PARAMETERISATIONS``.
+      relative_landing: (..., 3) landing points (m).
+      eta: (...,) drag parameter (1/m).
+      velocity: (..., 3) minimum-speed release velocities (m/s).
+
+    Returns:
+      (..., D_out) raw GMR outputs.
+    """
+    _check_parameterisation(parameterisation)
+    x, eta, batch = _broadcast(relative_landing, eta)
+    v = jnp.broadcast_to(jnp.asarray(velocity, x.dtype), batch + (3,)).reshape(-1, 3)
+    out = jax.vmap(functools.partial(_targets_one, parameterisation))(x, eta, v)
+    return out.reshape(batch + out.shape[-1:])
+
+
+# --------------------------------------------------------------------------------------------
+# The model
+
+
+@functools.partial(
+    jax.tree_util.register_dataclass,
+    data_fields=["gmr", "in_loc", "in_scale", "out_loc", "out_scale"],
+    meta_fields=["parameterisation", "eta_range", "reach_range", "cone_half_angle", "info_json"],
+)
+@dataclasses.dataclass(frozen=True)
+class ThrowingMap:
+    """A trained inverse throwing map; a pytree (arrays are leaves, the rest is static).
+
+    Attributes:
+      gmr: the ``mixture.GMRModel`` over standardised inputs and outputs.
+      in_loc: (D_in,) mean of the raw GMR inputs (training data).
+      in_scale: (D_in,) standard deviation of the raw GMR inputs.
+      out_loc: (D_out,) mean of the raw GMR outputs.
+      out_scale: (D_out,) standard deviation of the raw GMR outputs.
+      parameterisation: static, one of ``PARAMETERISATIONS``.
+      eta_range: static ``(low, high)``, the trained range of eta (1/m).
+      reach_range: static ``(low, high)``, the trained range of ``|x_bar|`` (m).
+      cone_half_angle: static, trained directions lie within this angle of +x (rad).
+      info_json: static JSON text: training configuration and held-out metrics.
+    """
+
+    gmr: mixture.GMRModel
+    in_loc: jax.Array
+    in_scale: jax.Array
+    out_loc: jax.Array
+    out_scale: jax.Array
+    parameterisation: str
+    eta_range: tuple[float, float]
+    reach_range: tuple[float, float]
+    cone_half_angle: float
+    info_json: str = "{}"
+
+    # ---- construction and files ------------------------------------------------------------
+
+    @classmethod
+    def from_gmm(cls, gmm: mixture.GMM, parameterisation: str, scaling, *, eta_range,
+                 reach_range, cone_half_angle, info=None) -> ThrowingMap:
+        """Build a map from a GMM over standardised ``[inputs, outputs]``.
+
+        Args:
+          gmm: GMM with D = D_in + D_out dimensions, inputs first.
+          parameterisation: one of ``PARAMETERISATIONS``.
+          scaling: ``(in_loc (D_in,), in_scale (D_in,), out_loc (D_out,), out_scale (D_out,))``.
+          eta_range, reach_range: ``(low, high)`` of the trained domain.
+          cone_half_angle: trained cone half angle about +x (rad).
+          info: JSON-serialisable dict (training configuration, metrics).
+        """
+        _check_parameterisation(parameterisation)
+        d_in, d_out = _N_IN[parameterisation], _N_OUT[parameterisation]
+        if gmm.means.shape[-1] != d_in + d_out:
+            raise ValueError(f"gmm: {parameterisation!r} needs D = {d_in + d_out}, "
+                             f"got {gmm.means.shape[-1]}")
+        dtype = gmm.means.dtype
+        scaling = tuple(jnp.asarray(a, dtype) for a in scaling)
+        for name, a, d in zip(_ARRAY_KEYS, scaling, (d_in, d_in, d_out, d_out), strict=True):
+            if a.shape != (d,):
+                raise ValueError(f"scaling: {name} must have shape ({d},), got {a.shape}")
+        return cls(mixture.condition(gmm, tuple(range(d_in))), *scaling,
+                   parameterisation=parameterisation,
+                   eta_range=(float(eta_range[0]), float(eta_range[1])),
+                   reach_range=(float(reach_range[0]), float(reach_range[1])),
+                   cone_half_angle=float(cone_half_angle),
+                   info_json=json.dumps(info or {}, sort_keys=True))
+
+    @classmethod
+    def default(cls) -> ThrowingMap:
+        """The model shipped in ``assets/throwing_map.npz`` (cached; float64 under x64)."""
+        return _default(bool(jax.config.jax_enable_x64))
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> ThrowingMap:
+        """Read a map written by ``save``.
+
+        Raises:
+          FileNotFoundError: the file does not exist (the message names it).
+          ValueError: not a readable ``.npz``, not a throwing-map file, missing or malformed
+            entries, or an invalid GMM; the message names the file and what is wrong.
+        """
+        path = pathlib.Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"throwing-map file {str(path)!r} not found")
+        name = str(path)
+        try:
+            with np.load(path, allow_pickle=False) as f:
+                files = set(f.files)
+                missing = [k for k in ("meta",) + _ARRAY_KEYS if k not in files]
+                if missing:
+                    raise ValueError(f"throwing-map file {name!r}: missing key(s) {missing} "
+                                     f"(has {sorted(files)})")
+                meta_text = str(f["meta"])
+                arrays = {k: np.asarray(f[k]) for k in _ARRAY_KEYS}
+        except ValueError as err:
+            if name in str(err):
+                raise
+            raise ValueError(f"throwing-map file {name!r}: not a readable .npz ({err})") from err
+        except (OSError, EOFError) as err:
+            raise ValueError(f"throwing-map file {name!r}: not a readable .npz ({err})") from err
+        try:
+            meta = json.loads(meta_text)
+            if meta.get("format") != _FORMAT:
+                raise ValueError(f"format is {meta.get('format')!r}, expected {_FORMAT!r}")
+            p = meta["parameterisation"]
+            _check_parameterisation(p)
+            eta_range = tuple(float(a) for a in meta["eta_range"])
+            reach_range = tuple(float(a) for a in meta["reach_range"])
+            cone = float(meta["cone_half_angle"])
+            if len(eta_range) != 2 or len(reach_range) != 2 or not eta_range[0] <= eta_range[1]:
+                raise ValueError("eta_range and reach_range must be (low, high)")
+        except (ValueError, KeyError, TypeError) as err:
+            raise ValueError(f"throwing-map file {name!r}: bad meta entry ({err!r})") from err
+        gmm = mixture.load(path)  # validates the GMM; its errors name the file
+        d_in, d_out = _N_IN[p], _N_OUT[p]
+        for k, d in zip(_ARRAY_KEYS, (d_in, d_in, d_out, d_out), strict=True):
+            a = arrays[k]
+            if a.shape != (d,) or not np.all(np.isfinite(a)):
+                raise ValueError(f"throwing-map file {name!r}: {k} must be {d} finite values, "
+                                 f"got shape {a.shape}")
+        if not (np.all(arrays["in_scale"] > 0) and np.all(arrays["out_scale"] > 0)):
+            raise ValueError(f"throwing-map file {name!r}: scales must be positive")
+        if gmm.means.shape[-1] != d_in + d_out:
+            raise ValueError(f"throwing-map file {name!r}: GMM has D = {gmm.means.shape[-1]}, "
+                             f"{p!r} needs {d_in + d_out}")
+        scaling = tuple(arrays[k] for k in _ARRAY_KEYS)
+        return cls.from_gmm(gmm, p, scaling, eta_range=eta_range, reach_range=reach_range,
+                            cone_half_angle=cone, info=meta.get("info", {}))
+
+    def save(self, path: str | os.PathLike) -> pathlib.Path:
+        """Write the map to ``.npz`` (GMM, scaling, domain, info as JSON). Returns the path."""
+        path = pathlib.Path(path)
+        if path.suffix != ".npz":
+            path = path.with_name(path.name + ".npz")
+        meta = {"format": _FORMAT, "version": _VERSION, "parameterisation": self.parameterisation,
+                "eta_range": list(self.eta_range), "reach_range": list(self.reach_range),
+                "cone_half_angle": self.cone_half_angle, "info": self.info}
+        gmm = self.gmm()
+        arrays = {k: np.asarray(getattr(self, k)) for k in _ARRAY_KEYS}
+        np.savez(path, weights=np.asarray(gmm.weights), means=np.asarray(gmm.means),
+                 covariances=np.asarray(gmm.covariances), meta=np.asarray(json.dumps(meta)),
+                 **arrays)
+        return path
+
+    def gmm(self) -> mixture.GMM:
+        """The joint GMM over standardised ``[inputs, outputs]`` (rebuilt from ``gmr``)."""
+        g = self.gmr
+        whiten = g.inputs.whiten
+        chol = jnp.linalg.inv(whiten)
+        s_ii = chol @ jnp.swapaxes(chol, -1, -2)
+        d = s_ii.shape[-1]
+        log_w = g.inputs.log_norm + 0.5 * d * math.log(2 * math.pi) + jnp.sum(
+            jnp.log(jnp.diagonal(chol, axis1=-2, axis2=-1)), axis=-1)
+        w = jnp.exp(log_w - jax.scipy.special.logsumexp(log_w))
+        mu_i = g.inputs.mean
+        mu_o = g.offset + jnp.einsum("koi,ki->ko", g.gain, mu_i)
+        s_oi = g.gain @ s_ii
+        s_oo = g.cond_cov + s_oi @ jnp.swapaxes(g.gain, -1, -2)
+        top = jnp.concatenate([s_ii, jnp.swapaxes(s_oi, -1, -2)], axis=-1)
+        bottom = jnp.concatenate([s_oi, s_oo], axis=-1)
+        cov = jnp.concatenate([top, bottom], axis=-2)
+        cov = 0.5 * (cov + jnp.swapaxes(cov, -1, -2))
+        return mixture.GMM(w, jnp.concatenate([mu_i, mu_o], axis=-1), cov)
+
+    def astype(self, dtype) -> ThrowingMap:
+        """The same map with every array cast to ``dtype``."""
+        return jax.tree.map(lambda a: jnp.asarray(a, dtype), self)
+
+    # ---- properties ------------------------------------------------------------------------
+
+    @property
+    def info(self) -> dict:
+        """Training configuration and held-out metrics (parsed ``info_json``)."""
+        return json.loads(self.info_json)
+
+    @property
+    def n_components(self) -> int:
+        """Number of Gaussian components K."""
+        return int(self.gmr.gain.shape[0])
+
+    @property
+    def dtype(self):
+        """Floating dtype of the parameters."""
+        return self.in_loc.dtype
+
+    # ---- queries ---------------------------------------------------------------------------
+
+    def in_domain(self, relative_landing, eta) -> jax.Array:
+        """Whether queries lie in the trained domain (jit-compatible; never raises on values).
+
+        Args:
+          relative_landing: (..., 3) landing points relative to the release point (m).
+          eta: (...,) drag parameter (1/m).
+
+        Returns:
+          (...,) bool: finite, eta in ``eta_range``, reach in ``reach_range`` and direction
+          within ``cone_half_angle`` of +x (each with relative tolerance ``DOMAIN_TOL``).
+        """
+        x, e, batch = _broadcast(relative_landing, eta)
+        return _in_domain_flat(self, x, e).reshape(batch)
+
+    def check(self, relative_landing, eta) -> None:
+        """Raise ``ValueError`` (naming the argument) for queries outside the trained domain.
+
+        A no-op on traced values (inside jit use ``query`` or ``in_domain``).
+        """
+        if is_traced(relative_landing, eta):
+            return
+        check_array("relative_landing", relative_landing, last_dims=(3,))
+        check_array("eta", eta)
+        e = np.asarray(eta, dtype=float)
+        lo, hi = self.eta_range
+        tol = DOMAIN_TOL * max(1.0, abs(hi))
+        if np.any(e < lo - tol) or np.any(e > hi + tol):
+            raise ValueError(f"eta: values must lie in the trained range [{lo:g}, {hi:g}] 1/m, "
+                             f"got [{float(e.min()):.6g}, {float(e.max()):.6g}]")
+        x = np.asarray(relative_landing, dtype=float)
+        ok = np.asarray(self.in_domain(x, np.clip(e, lo, hi)))
+        if not np.all(ok):
+            bad = x.reshape(-1, 3)[~np.broadcast_to(ok, np.broadcast_shapes(
+                ok.shape, x.shape[:-1])).reshape(-1)][0]
+            raise ValueError(
+                f"relative_landing: {int(np.size(ok) - np.count_nonzero(ok))} point(s) outside "
+                f"the trained domain (reach in [{self.reach_range[0]:g}, "
+                f"{self.reach_range[1]:g}] m, within {self.cone_half_angle:.6g} rad of +x), "
+                f"e.g. {bad.tolist()}")
+
+    def predict(self, relative_landing, eta) -> jax.Array:
+        """Release velocity ``v_r(x_bar, eta)`` (Eq. 9 / 43).
+
+        Args:
+          relative_landing: (..., 3) landing point minus release point (m).
+          eta: (...,) drag parameter (1/m); broadcasts against the leading shape.
+
+        Returns:
+          (..., 3) release velocity (m/s).
+
+        Raises:
+          ValueError: in eager mode, wrong shapes, non-finite values, eta out of
+            ``eta_range`` or points out of the trained domain (under jit: no check; use
+            ``query`` for the flag).
+        """
+        self.check(relative_landing, eta)
+        x, e, batch = _broadcast(relative_landing, eta)
+        return _predict_flat(self, x, e).reshape(batch + (3,))
+
+    def jacobian(self, relative_landing, eta) -> jax.Array:
+        """``dv_r / dx_bar`` (``J_vr`` of Eq. 11), shape (..., 3, 3); rows v, columns x_bar.
+
+        Same arguments and errors as ``predict``.
+        """
+        return self.predict_and_jacobian(relative_landing, eta)[1]
+
+    def predict_and_jacobian(self, relative_landing, eta) -> tuple[jax.Array, jax.Array]:
+        """``(predict (..., 3), jacobian (..., 3, 3))`` in one pass (what an optimiser wants).
+
+        The GMR Jacobian is the closed form of Eq. 44-51 (``mixture.regress_with_jacobian``),
+        chained with the autodiff Jacobians of the coordinate changes. Same arguments and errors
+        as ``predict``.
+        """
+        self.check(relative_landing, eta)
+        x, e, batch = _broadcast(relative_landing, eta)
+        v, jac = _predict_jac_flat(self, x, e)
+        return v.reshape(batch + (3,)), jac.reshape(batch + (3, 3))
+
+    def query(self, relative_landing, eta) -> tuple[jax.Array, jax.Array]:
+        """``(velocity (..., 3), in_domain (...,))``; never raises on values (jit-friendly)."""
+        check_array("relative_landing", relative_landing, last_dims=(3,), finite=False)
+        x, e, batch = _broadcast(relative_landing, eta)
+        v, ok = _query_flat(self, x, e)
+        return v.reshape(batch + (3,)), ok.reshape(batch)
+
+
+@functools.lru_cache(maxsize=2)
+def _default(x64: bool) -> ThrowingMap:
+    from jaxtoss.resources import asset_path
+
+    return ThrowingMap.load(asset_path("throwing_map.npz"))
+
+
+def _check_parameterisation(p):
+    if p not in PARAMETERISATIONS:
+        raise ValueError(f"parameterisation: expected one of {PARAMETERISATIONS}, got {p!r}")
+
+
+def _broadcast(relative_landing, eta):
+    """-> x (n, 3), eta (n,), batch shape; dtype: promotion of the inputs, at least float32."""
+    x = jnp.asarray(relative_landing)
+    e = jnp.asarray(eta)
+    dtype = jnp.result_type(x, e, jnp.float32)
+    if not jnp.issubdtype(dtype, jnp.floating):
+        dtype = jnp.result_type(float)
+    batch = jnp.broadcast_shapes(x.shape[:-1], e.shape)
+    x = jnp.broadcast_to(x.astype(dtype), batch + (3,)).reshape(-1, 3)
+    e = jnp.broadcast_to(e.astype(dtype), batch).reshape(-1)
+    return x, e, batch
+
+
+# --------------------------------------------------------------------------------------------
+# Kernels (one point, then vmapped)
+
+
+def _gmr_value_jac(g: mixture.GMRModel, x):
+    """Eq. 9 and its closed-form Jacobian (Eq. 44-51, log domain) at one point x (D_in,).
+
+    The same algebra as ``mixture.regress_with_jacobian``, written with broadcast products and
+    reductions instead of mat-vecs: with D_in <= 4 these fuse into a few XLA kernels, which is
+    what single-query latency on a CPU depends on (checked against mixture in the tests).
+    """
+    xc = x - g.center
+    z = jnp.sum(g.inputs.whiten * xc, axis=-1) - g.whitened_mean  # (K, D_in)
+    h = jax.nn.softmax(g.inputs.log_norm - 0.5 * jnp.sum(z * z, axis=-1))  # Eq. 46
+    mu = jnp.sum(g.gain * xc, axis=-1) + g.offset_at_center  # (K, D_out), c^k + S^k x
+    grad = -jnp.sum(g.inputs.whiten * z[:, :, None], axis=1)  # (K, D_in), -Sigma^-1 (x - mu)
+    value = jnp.sum(h[:, None] * mu, axis=0)
+    h_grad = jnp.sum(h[:, None] * grad, axis=0)
+    # dh^k/dx = h^k (g^k - sum_j h^j g^j) (Eq. 47 divided through by D).
+    jac = jnp.sum(h[:, None, None] * (mu[:, :, None] * grad[:, None, :] + g.gain), axis=0)
+    return value, jac - value[:, None] * h_grad[None, :]
+
+
+def _regress_std(tm: ThrowingMap, f):
+    """Raw inputs f (D_in,) -> raw outputs (D_out,), and d out / d f (D_out, D_in)."""
+    z = (f - tm.in_loc) / tm.in_scale
+    y, jac = _gmr_value_jac(tm.gmr, z)
+    return y * tm.out_scale + tm.out_loc, jac * (tm.out_scale[:, None] / tm.in_scale[None, :])
+
+
+def _predict_one(tm: ThrowingMap, x, eta):
+    p = tm.parameterisation
+    f = _features_one(p, x, eta)
+    z = (f - tm.in_loc) / tm.in_scale
+    y = mixture.regress(tm.gmr, z) * tm.out_scale + tm.out_loc
+    return _decode_one(p, x, y)
+
+
+def _predict_jac_one(tm: ThrowingMap, x, eta):
+    p = tm.parameterisation
+    f, jf = _value_and_jacfwd(lambda x: _features_one(p, x, eta), x)
+    y, jy = _regress_std(tm, f)
+    v, jdx = _value_and_jacfwd(lambda x: _decode_one(p, x, y), x)
+    jdy = jax.jacfwd(lambda y: _decode_one(p, x, y))(y)
+    return v, jdx + jdy @ (jy @ jf)
+
+
+def _value_and_jacfwd(fn, x):
+    return fn(x), jax.jacfwd(fn)(x)
+
+
+def _in_domain_one(tm: ThrowingMap, x, eta):
+    finite = jnp.all(jnp.isfinite(x)) & jnp.isfinite(eta)
+    lo, hi = tm.eta_range
+    tol = DOMAIN_TOL * max(1.0, abs(hi))
+    ok = finite & (eta >= lo - tol) & (eta <= hi + tol)
+    rho = jnp.sqrt(jnp.sum(x * x))
+    r_lo, r_hi = tm.reach_range
+    ok &= (rho >= r_lo * (1 - DOMAIN_TOL)) & (rho <= r_hi * (1 + DOMAIN_TOL))
+    ok &= x[0] >= rho * (math.cos(tm.cone_half_angle) - DOMAIN_TOL)
+    return ok
+
+
+def _cast(tm: ThrowingMap, dtype) -> ThrowingMap:
+    return tm if tm.dtype == dtype else tm.astype(dtype)
+
+
+@jax.jit
+def _predict_flat(tm, x, eta):
+    tm = _cast(tm, jnp.result_type(tm.dtype, x.dtype))
+    return jax.vmap(functools.partial(_predict_one, tm))(x.astype(tm.dtype), eta.astype(tm.dtype))
+
+
+@jax.jit
+def _predict_jac_flat(tm, x, eta):
+    tm = _cast(tm, jnp.result_type(tm.dtype, x.dtype))
+    return jax.vmap(functools.partial(_predict_jac_one, tm))(x.astype(tm.dtype),
+                                                             eta.astype(tm.dtype))
+
+
+@jax.jit
+def _in_domain_flat(tm, x, eta):
+    return jax.vmap(functools.partial(_in_domain_one, tm))(x, eta)
+
+
+@jax.jit
+def _query_flat(tm, x, eta):
+    ok = _in_domain_flat(tm, x, eta)
+    xs = jnp.where(jnp.all(jnp.isfinite(x), axis=-1, keepdims=True), x, 1.0)
+    es = jnp.where(jnp.isfinite(eta), eta, 0.0)
+    v = _predict_flat(tm, xs, es)
+    finite = jnp.all(jnp.isfinite(x), axis=-1) & jnp.isfinite(eta)
+    return jnp.where(finite[:, None], v, jnp.nan), ok
+
+
+# --------------------------------------------------------------------------------------------
+# Training and evaluation
+
+
+def train(relative_landing, eta, velocity, key, *, parameterisation: str = "similarity",
+          n_components: int | Sequence[int] = 40, eta_range=None, reach_range=None,
+          cone_half_angle=None, info=None, **fit_kwargs) -> tuple[ThrowingMap, mixture.BICResult]:
+    """Fit a throwing map to minimum-speed solutions (EM on standardised GMR data).
+
+    Args:
+      relative_landing: (M, 3) landing points relative to the release point (m).
+      eta: (M,) drag parameter of each row (1/m).
+      velocity: (M, 3) minimum-speed release velocities (m/s).
+      key: PRNG key of EM's k-means++ seeding.
+      parameterisation: one of ``PARAMETERISATIONS``.
+      n_components: K, or a sequence of K tried by ``mixture.select_bic`` (lowest BIC kept).
+      eta_range, reach_range: trained domain ``(low, high)``; default: the data's range.
+      cone_half_angle: trained cone about +x (rad); default: the data's widest direction.
+      info: dict stored in the model (training configuration, metrics).
+      **fit_kwargs: passed to ``mixture.select_bic`` / ``mixture.fit`` (max_iter, tol,
+        reg_covar, n_init, kmeans_iter, chunk_size, sample_weight).
+
+    Returns:
+      ``(ThrowingMap, mixture.BICResult)``.
+    """
+    _check_parameterisation(parameterisation)
+    check_array("relative_landing", relative_landing, last_dims=(3,))
+    check_array("eta", eta)
+    check_array("velocity", velocity, last_dims=(3,))
+    x = np.asarray(relative_landing)
+    e = np.asarray(eta)
+    f = np.asarray(features(parameterisation, x, e))
+    t = np.asarray(targets(parameterisation, x, e, velocity))
+    data = np.concatenate([f, t], axis=-1)
+    loc, scale = data.mean(axis=0), data.std(axis=0)
+    scale = np.where(scale > 0, scale, 1.0)
+    std = ((data - loc) / scale).astype(x.dtype)
+    cands = (n_components,) if isinstance(n_components, int | np.integer) else n_components
+    gmm, res = mixture.select_bic(std, cands, key, **fit_kwargs)
+    d_in = f.shape[-1]
+    rho = np.linalg.norm(x, axis=-1)
+    if eta_range is None:
+        eta_range = (float(e.min()), float(e.max()))
+    if reach_range is None:
+        reach_range = (float(rho.min()), float(rho.max()))
+    if cone_half_angle is None:
+        cone_half_angle = float(np.max(np.arccos(np.clip(x[:, 0] / rho, -1, 1))))
+    scaling = (loc[:d_in], scale[:d_in], loc[d_in:], scale[d_in:])
+    tm = ThrowingMap.from_gmm(gmm, parameterisation, scaling, eta_range=eta_range,
+                              reach_range=reach_range, cone_half_angle=cone_half_angle,
+                              info=info)
+    return tm, res
+
+
+def landing_errors(relative_landing, eta, velocity, *, chunk_size=65536, step=DEFAULT_STEP,
+                   max_time=DEFAULT_MAX_TIME) -> tuple[np.ndarray, np.ndarray]:
+    """Landing error of releases from the origin onto the target's plane (exact model, Eq. 8).
+
+    Args:
+      relative_landing: (M, 3) targets (m). eta: (M,) drag parameter. velocity: (M, 3).
+      chunk_size: rows per call of ``projectile.landing``.
+
+    Returns:
+      ``(error (M, 3) landing point minus target, inf where the plane is not reached;
+      distance (M,))``.
+    """
+    x = np.asarray(relative_landing)
+    e = np.broadcast_to(np.asarray(eta), x.shape[:1])
+    v = np.asarray(velocity)
+    out = []
+    for s in range(0, len(x), chunk_size):
+        sl = slice(s, s + chunk_size)
+        lnd = landing(np.zeros_like(x[sl]), v[sl], e[sl], x[sl, 2], step=step, max_time=max_time)
+        out.append(np.where(np.asarray(lnd.reached)[:, None], np.asarray(lnd.position) - x[sl],
+                            np.inf))
+    err = np.concatenate(out) if out else np.zeros((0, 3))
+    return err, np.linalg.norm(err, axis=-1)
+
+
+def evaluate(tm: ThrowingMap, relative_landing, eta, velocity, *, landing: bool = True,
+             chunk_size: int = 65536) -> dict:
+    """Held-out metrics of a map against exact minimum-speed solutions.
+
+    Args:
+      tm: the map.
+      relative_landing: (M, 3) landing points (m).
+      eta: (M,) drag parameter (1/m).
+      velocity: (M, 3) exact minimum-speed release velocities (m/s).
+      landing: also roll the predicted releases out with the exact model (slower).
+      chunk_size: rows per jitted call.
+
+    Returns:
+      dict with ``n``, ``velocity_rmse`` (RMS of the error norm, m/s), ``velocity_rmse_xyz``,
+      ``velocity_error_p99`` and ``_max``, ``relative_speed_error_max``; with ``landing``:
+      ``landing_within_0.05``, ``landing_within_0.10``, ``landing_error_p50/p90/p99/p999/max``
+      (m), ``landing_unreached``, and ``errors`` is not included (see ``landing_errors``).
+    """
+    x = np.asarray(relative_landing)
+    e = np.asarray(eta)
+    v = np.asarray(velocity)
+    pred = np.concatenate([np.asarray(_predict_flat(tm, jnp.asarray(x[s:s + chunk_size]),
+                                                    jnp.asarray(e[s:s + chunk_size])))
+                           for s in range(0, len(x), chunk_size)])
+    dv = pred - v
+    norm = np.linalg.norm(dv, axis=-1)
+    out = {
+        "n": int(len(x)),
+        "velocity_rmse": float(np.sqrt(np.mean(norm**2))),
+        "velocity_rmse_xyz": [float(a) for a in np.sqrt(np.mean(dv**2, axis=0))],
+        "velocity_error_p99": float(np.percentile(norm, 99)),
+        "velocity_error_max": float(norm.max()),
+        "relative_speed_error_max": float(np.max(np.abs(
+            np.linalg.norm(pred, axis=-1) / np.linalg.norm(v, axis=-1) - 1))),
+    }
+    if landing:
+        _, d = landing_errors(x, e, pred, chunk_size=chunk_size)
+        out.update({
+            "landing_within_0.05": float(np.mean(d <= 0.05)),
+            "landing_within_0.10": float(np.mean(d <= 0.10)),
+            "landing_error_p50": float(np.percentile(d, 50)),
+            "landing_error_p90": float(np.percentile(d, 90)),
+            "landing_error_p99": float(np.percentile(d, 99)),
+            "landing_error_p999": float(np.percentile(d, 99.9)),
+            "landing_error_max": float(np.max(d)),
+            "landing_unreached": float(np.mean(~np.isfinite(d))),
+        })
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Refinement through the differentiable rollout
+
+
+class RefineResult(NamedTuple):
+    """Result of ``refine``.
+
+    Attributes:
+      velocity: (..., 3) corrected release velocity (m/s).
+      landing_error: (...,) distance from the landing point to the target (m); inf where the
+        target plane is not reached.
+      converged: (...,) bool, ``landing_error <= tol``.
+    """
+
+    velocity: jax.Array
+    landing_error: jax.Array
+    converged: jax.Array
+
+
+def refine(relative_landing, eta, velocity, *, iterations: int = 3, tol: float = 1e-3,
+           step: float = DEFAULT_STEP, max_time: float = DEFAULT_MAX_TIME) -> RefineResult:
+    """Newton steps on the landing error through the differentiable rollout (Eq. 8).
+
+    The release is at the origin, the target at ``relative_landing``; the landing point is where
+    the flight first descends through the target's plane (``projectile.landing``). Each step
+    solves ``J dv = -e`` for the horizontal landing error ``e`` (2 equations, 3 unknowns) with
+    the least-norm ``dv = -J^T (J J^T)^-1 e``, ``J = d landing_xy / dv`` by forward-mode
+    autodiff. A step is accepted only when it reaches the plane and reduces the error; otherwise
+    its length is divided by 4 for the next try. A velocity that does not reach the plane is
+    scaled up by 2 % per iteration until it does. Jit/vmap compatible.
+
+    Args:
+      relative_landing: (..., 3) target relative to the release point (m).
+      eta: (...,) drag parameter (1/m).
+      velocity: (..., 3) initial release velocity, e.g. ``ThrowingMap.predict`` (m/s).
+      iterations: static number of Newton steps (each costs one rollout with 3 tangents).
+      tol: landing error (m) below which a result counts as converged.
+      step, max_time: rollout settings of ``projectile.landing``.
+
+    Returns:
+      ``RefineResult`` with the broadcast batch shape.
+    """
+    check_array("relative_landing", relative_landing, last_dims=(3,))
+    check_array("velocity", velocity, last_dims=(3,))
+    check_array("eta", eta)
+    x = jnp.asarray(relative_landing)
+    v = jnp.asarray(velocity)
+    e = jnp.asarray(eta)
+    dtype = jnp.result_type(x, v, e, jnp.float32)
+    batch = jnp.broadcast_shapes(x.shape[:-1], v.shape[:-1], e.shape)
+    x = jnp.broadcast_to(x.astype(dtype), batch + (3,)).reshape(-1, 3)
+    v = jnp.broadcast_to(v.astype(dtype), batch + (3,)).reshape(-1, 3)
+    e = jnp.broadcast_to(e.astype(dtype), batch).reshape(-1)
+    vel, err, ok = _refine_flat(x, e, v, jnp.asarray(tol, dtype), iterations=int(iterations),
+                                step=step, max_time=max_time)
+    return RefineResult(vel.reshape(batch + (3,)), err.reshape(batch), ok.reshape(batch))
+
+
+def _landing_with_jacobian(x, eta, v, step, max_time):
+    """x, v: (n, 3), eta: (n,) -> horizontal error (n, 2), d error / d v (n, 2, 3), reached."""
+
+    def land(v):
+        lnd = landing(jnp.zeros_like(x), v, eta, x[:, 2], step=step, max_time=max_time)
+        return lnd.position[:, :2] - x[:, :2]
+
+    err, lin = jax.linearize(land, v)
+    eye = jnp.eye(3, dtype=v.dtype)
+    cols = jax.vmap(lambda t: lin(jnp.broadcast_to(t, v.shape)))(eye)  # (3, n, 2)
+    jac = jnp.moveaxis(cols, 0, -1)
+    reached = jnp.all(jnp.isfinite(err), axis=-1)
+    return jnp.where(reached[:, None], err, 0.0), jnp.where(reached[:, None, None], jac, 0.0), \
+        reached
+
+
+@functools.partial(jax.jit, static_argnames=("iterations", "step", "max_time"))
+def _refine_flat(x, eta, v, tol, *, iterations, step, max_time):
+    err, jac, reached = _landing_with_jacobian(x, eta, v, step, max_time)
+    dist = jnp.where(reached, jnp.linalg.norm(err, axis=-1), jnp.inf)
+    lam = jnp.ones_like(eta)
+
+    def body(_, carry):
+        v, err, jac, reached, dist, lam = carry
+        jjt = jac @ jnp.swapaxes(jac, -1, -2)  # (n, 2, 2)
+        jjt = jjt + 1e-12 * jnp.eye(2, dtype=v.dtype) * jnp.trace(jjt, axis1=-2,
+                                                                   axis2=-1)[:, None, None]
+        w = jnp.linalg.solve(jjt, err[..., None])[..., 0]
+        dv = -jnp.einsum("nij,ni->nj", jac, w)
+        dv = jnp.where(jnp.all(jnp.isfinite(dv), axis=-1, keepdims=True), dv, 0.0)
+        cand = jnp.where(reached[:, None], v + lam[:, None] * dv, 1.02 * v)
+        c_err, c_jac, c_reached = _landing_with_jacobian(x, eta, cand, step, max_time)
+        c_dist = jnp.where(c_reached, jnp.linalg.norm(c_err, axis=-1), jnp.inf)
+        take = c_reached & ((c_dist < dist) | ~reached)
+        keep = lambda a, b: jnp.where(take.reshape(take.shape + (1,) * (a.ndim - 1)), a, b)
+        return (keep(cand, v), keep(c_err, err), keep(c_jac, jac), take | reached,
+                keep(c_dist, dist), jnp.where(take, 1.0, 0.25 * lam))
+
+    carry = (v, err, jac, reached, dist, lam)
+    v, err, jac, reached, dist, lam = jax.lax.fori_loop(0, iterations, body, carry)
+    return v, dist, reached & (dist <= tol)
