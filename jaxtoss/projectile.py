@@ -268,14 +268,18 @@ def landing(release_position, release_velocity, eta, landing_height=0.0, *,
     Returns:
       ``Landing(position (..., 3), time (...,), reached (...,))``, the batch shape being the
       broadcast of the inputs' leading shapes. Where the flight does not descend through the
-      plane within ``max_time`` (or an input is not finite, or eta < 0), ``reached`` is False and
-      position and time are NaN.
+      plane within ``max_time``, ``reached`` is False and position and time are NaN; under jit
+      the same holds for non-finite inputs and eta < 0.
 
     Raises:
-      ValueError: in eager mode, wrong trailing shapes of the release state.
+      ValueError: in eager mode, wrong trailing shapes, non-finite inputs or eta < 0, naming
+        the argument.
     """
-    check_array("release_position", release_position, last_dims=(3,), finite=False)
-    check_array("release_velocity", release_velocity, last_dims=(3,), finite=False)
+    check_array("release_position", release_position, last_dims=(3,))
+    check_array("release_velocity", release_velocity, last_dims=(3,))
+    check_array("eta", eta)
+    check_range("eta", eta, 0.0, math.inf)
+    check_array("landing_height", landing_height)
     dtype = _result_dtype(release_position, release_velocity, eta, landing_height)
     x0 = jnp.asarray(release_position, dtype)
     v0 = jnp.asarray(release_velocity, dtype)

@@ -45,7 +45,7 @@ import numpy as np
 
 import functools
 
-from jaxtoss._checks import bucket_size, check_array, pad_rows
+from jaxtoss._checks import bucket_size, check_array, check_range, pad_rows
 from jaxtoss.projectile import DEFAULT_MAX_TIME, DEFAULT_STEP, GRAVITY, first_crossing
 
 __all__ = [
@@ -128,7 +128,9 @@ def _ballistic(r, z):
 
 
 def _prepare(relative_landing, eta):
-    check_array("relative_landing", relative_landing, last_dims=(3,), finite=False)
+    check_array("relative_landing", relative_landing, last_dims=(3,))
+    check_array("eta", eta)
+    check_range("eta", eta, 0.0, math.inf)
     dtype = jnp.result_type(jnp.asarray(relative_landing), jnp.asarray(eta), jnp.float32)
     x = jnp.asarray(relative_landing, dtype)
     eta = jnp.asarray(eta, dtype)
@@ -216,11 +218,12 @@ def min_speed_release(relative_landing, eta, *, max_speed=DEFAULT_MAX_SPEED, ite
 
     Returns:
       ``ShootingResult`` with the batch shape of the broadcast inputs. ``converged`` is False
-      for non-finite input, eta < 0, points straight above/below (r = 0), points needing more
-      than ``max_speed``, and solves that did not verify.
+      for points straight above/below (r = 0), points needing more than ``max_speed``, solves
+      that did not verify and, under jit, non-finite input or eta < 0.
 
     Raises:
-      ValueError: in eager mode, ``relative_landing`` without a trailing dimension of 3.
+      ValueError: in eager mode, a wrong shape, non-finite input or eta < 0, naming the
+        argument.
     """
     x, eta, batch = _prepare(relative_landing, eta)
     n = x.shape[0]

@@ -99,13 +99,13 @@ def test_unreached_and_invalid_inputs_report_status():
     v0 = np.array([[1.0, 0, 1], [1, 0, 1], [1, 0, 1], [1, 0, 1]], np.float32)
     eta = np.array([0.1, 0.1, 0.1, -0.1], np.float32)
     h = np.array([5.0, -1.0, -1.0, -1.0], np.float32)  # 5 m is above the apex
-    out = P.landing(x0, v0, eta, h)
+    out = jax.jit(P.landing)(x0, v0, eta, h)  # inside jit: statuses, not exceptions
     np.testing.assert_array_equal(out.reached, [False, True, False, False])
     assert np.all(np.isnan(out.position[np.array([0, 2, 3])])) and np.all(np.isfinite(out.position[1]))
     # A flight longer than max_time is not reached either.
     assert not bool(P.landing(x0[1], v0[1], 0.0, -100.0, max_time=1.0).reached)
     # Gradients stay finite on reached entries even when the batch holds unreached ones.
-    g = jax.grad(lambda v: jnp.nansum(P.landing(x0, v, 0.1, h).position))(v0)
+    g = jax.grad(lambda v: jnp.nansum(P.landing(np.nan_to_num(x0), v, 0.1, h).position))(v0)
     assert np.all(np.isfinite(g))
 
 
@@ -128,6 +128,12 @@ def test_bad_shapes_raise():
         P.landing(np.zeros(2), np.ones(3), 0.1, 0.0)
     with pytest.raises(ValueError, match="release_velocity"):
         P.landing(np.zeros(3), np.ones((4, 2)), 0.1, 0.0)
+    with pytest.raises(ValueError, match="release_position: 1 non-finite"):
+        P.landing(np.array([np.nan, 0.0, 1.0]), np.ones(3), 0.1, 0.0)
+    with pytest.raises(ValueError, match="eta"):
+        P.landing(np.zeros(3), np.ones(3), -0.1, 0.0)
+    with pytest.raises(ValueError, match="landing_height"):
+        P.landing(np.zeros(3), np.ones(3), 0.1, np.inf)
     with pytest.raises(ValueError, match="times"):
         P.trajectory(np.zeros(3), np.ones(3), 0.1, np.array([0.2, 0.1]))
     with pytest.raises(ValueError, match="positions"):

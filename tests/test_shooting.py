@@ -98,9 +98,15 @@ def test_bad_inputs_get_status_not_nan():
     x = np.array([[1.0, 0, 0.2], [np.nan, 0, 0], [0.0, 0.0, 1.0], [2.4, 0.0, 0.6], [1.0, 0, 0]],
                  np.float32)
     eta = np.array([0.1, 0.1, 0.1, 0.3, -0.1], np.float32)
-    out = S.min_speed_release(x, eta, max_speed=6.0)
+    out = jax.jit(lambda x, e: S.min_speed_release(x, e, max_speed=6.0))(x, eta)
     # ok; NaN input; straight above; needs more than 6 m/s; negative eta.
     np.testing.assert_array_equal(out.converged, [True, False, False, False, False])
     assert np.all(np.isnan(out.velocity[1:])) and np.all(np.isfinite(out.velocity[0]))
+    # Eager: the same inputs raise, naming the argument; unreachable is a status, not an error.
     with pytest.raises(ValueError, match="relative_landing"):
         S.min_speed_release(np.zeros((3, 2)), 0.1)
+    with pytest.raises(ValueError, match="relative_landing: 1 non-finite"):
+        S.min_speed_release(x[1], 0.1)
+    with pytest.raises(ValueError, match="eta"):
+        S.min_speed_release(x[0], -0.1)
+    assert not bool(S.min_speed_release(x[3], 0.3, max_speed=6.0).converged)
