@@ -401,15 +401,24 @@ class _Iterate(NamedTuple):
 
 
 class _Measures(NamedTuple):
-    """Residuals of an iterate, shared by the termination tests and the next step."""
+    """Residuals of an iterate, shared by the termination tests and the next step. The norms
+    are gathered into two stacked reductions (each reduction is one CPU kernel launch)."""
 
-    Ew: jax.Array
-    Hw: jax.Array
-    Ez: jax.Array
     rp: jax.Array  # (2k,) E w - h - s
     rd: jax.Array  # (n,) H w + c - E'z
     gap: jax.Array  # s'z
-    obj: jax.Array
+    hz: jax.Array  # h'z
+    obj: jax.Array  # 1/2 w'Hw + c'w
+    cw: jax.Array  # c'w
+    n_Hw: jax.Array  # |H w|_inf, and so on
+    n_c: jax.Array
+    n_Ez: jax.Array
+    n_rd: jax.Array
+    n_w: jax.Array
+    n_rp: jax.Array
+    n_Ew: jax.Array
+    z_max: jax.Array
+    rec: jax.Array  # max over present rows of -(E w): <= 0 when E w >= 0
 
 
 def _reduce(qp: QP, s: QPSettings):
@@ -453,41 +462,40 @@ def _measures(r: _Reduced, it: _Iterate) -> _Measures:
     Ew = r.E @ it.w
     Hw = r.H @ it.w
     Ez = r.E.T @ it.z
-    return _Measures(
-        Ew=Ew, Hw=Hw, Ez=Ez,
-        rp=r.on * (Ew - r.h - it.s),
-        rd=Hw + r.c - Ez,
-        gap=it.s @ it.z,
-        obj=0.5 * it.w @ Hw + r.c @ it.w,
-    )
+    rp = r.on * (Ew - r.h - it.s)
+    rd = Hw + r.c - Ez
+    n_norms = jnp.max(jnp.abs(jnp.stack([Hw, r.c, Ez, rd, it.w])), axis=1)
+    k_norms = jnp.max(jnp.stack([jnp.abs(rp), jnp.abs(Ew), it.z, -r.on * Ew]), axis=1,
+                      initial=-jnp.inf)
+    gap, hz = jnp.stack([it.s, r.h]) @ it.z
+    wHw, cw = jnp.stack([Hw, r.c]) @ it.w
+    return _Measures(rp, rd, gap, hz, 0.5 * wHw + cw, cw, *n_norms, *k_norms)
 
 
 def _optimal(r: _Reduced, e: _Measures, tol):
-    p_ok = _inf(e.rp) <= tol * jnp.maximum(1.0, _inf(e.Ew))
-    d_scale = jnp.maximum(jnp.maximum(1.0, _inf(e.Hw)), jnp.maximum(_inf(r.c), _inf(e.Ez)))
-    d_ok = _inf(e.rd) <= tol * d_scale
+    p_ok = e.n_rp <= tol * jnp.maximum(1.0, e.n_Ew)
+    d_ok = e.n_rd <= tol * jnp.maximum(jnp.maximum(1.0, e.n_Hw), jnp.maximum(e.n_c, e.n_Ez))
     g_ok = e.gap <= tol * jnp.maximum(1.0, jnp.abs(e.obj))
     return p_ok & d_ok & g_ok
 
 
-def _certificates(r: _Reduced, it: _Iterate, e: _Measures, tol):
+def _certificates(r: _Reduced, e: _Measures, tol):
     """(primal infeasible, dual infeasible) from the normalised iterates.
 
     Primal: every feasible w has E w - h >= 0, so z'(E w - h) >= 0 for z >= 0; a z >= 0 with
     E'z = 0 and h'z > 0 contradicts it. Dual: a ray d with H d = 0, E d >= 0 and c'd < 0
     lowers the objective without bound.
     """
-    tiny = jnp.finfo(it.z.dtype).tiny
-    zmax = jnp.maximum(jnp.max(it.z, initial=0.0), tiny)
-    primal = (_inf(e.Ez) <= tol * zmax) & (r.h @ it.z > tol * zmax)
-    wmax = jnp.maximum(_inf(it.w), tiny)
-    rec = jnp.all(r.on * e.Ew >= -tol * wmax)
-    dual = (_inf(e.Hw) <= tol * wmax) & rec & (r.c @ it.w < -tol * wmax)
+    tiny = jnp.finfo(e.gap.dtype).tiny
+    zmax = jnp.maximum(e.z_max, tiny)
+    primal = (e.n_Ez <= tol * zmax) & (e.hz > tol * zmax)
+    wmax = jnp.maximum(e.n_w, tiny)
+    dual = (e.n_Hw <= tol * wmax) & (e.rec <= tol * wmax) & (e.cw < -tol * wmax)
     return primal, dual
 
 
 def _classify(r: _Reduced, it: _Iterate, e: _Measures, s: QPSettings):
-    pinf, dinf = _certificates(r, it, e, s.infeas_tol)
+    pinf, dinf = _certificates(r, e, s.infeas_tol)
     st = jnp.where(pinf, QPStatus.PRIMAL_INFEASIBLE,
                    jnp.where(dinf, QPStatus.DUAL_INFEASIBLE, QPStatus.UNSOLVED))
     return jnp.where(_optimal(r, e, s.tol), QPStatus.SOLVED, st).astype(jnp.int32)
@@ -499,6 +507,11 @@ def _max_step(v, dv):
     return jnp.min(jnp.where(neg, -v / jnp.where(neg, dv, -1.0), jnp.inf), initial=jnp.inf)
 
 
+def _step_length(it: _Iterate, d: _Iterate):
+    """Largest step keeping both s and z nonnegative (one reduction)."""
+    return _max_step(jnp.concatenate([it.s, it.z]), jnp.concatenate([d.s, d.z]))
+
+
 def _newton(r: _Reduced, it: _Iterate, L, e: _Measures, rc):
     """Direction (dw, ds, dz) of the linearised KKT system, given the Cholesky factor ``L`` of
     ``H + E' diag(z/s) E + reg I`` and the complementarity target residual ``rc``."""
@@ -507,10 +520,6 @@ def _newton(r: _Reduced, it: _Iterate, L, e: _Measures, rc):
     ds = r.on * (r.E @ dw + e.rp)
     dz = -(rc + it.z * ds) / it.s
     return _Iterate(dw, ds, dz)
-
-
-def _step_length(it: _Iterate, d: _Iterate):
-    return jnp.minimum(_max_step(it.s, d.s), _max_step(it.z, d.z))
 
 
 def _axpy(it: _Iterate, alpha, d: _Iterate) -> _Iterate:
@@ -552,10 +561,6 @@ def _ipm_step(r: _Reduced, it: _Iterate, e: _Measures, s: QPSettings):
     return _axpy(it, alpha, d), alpha
 
 
-def _finite(it: _Iterate):
-    return functools.reduce(jnp.logical_and, [jnp.all(jnp.isfinite(a)) for a in it])
-
-
 def _solve_jax(qp: QP, s: QPSettings) -> QPSolution:
     s = s.resolved(qp.q.dtype)
     valid = _valid_input(qp)
@@ -574,15 +579,17 @@ def _solve_jax(qp: QP, s: QPSettings) -> QPSolution:
     def body(carry):
         it, e, k, status = carry
         new, alpha = _ipm_step(r, it, e, s)
-        ok = _finite(new)
         new_e = _measures(r, new)
+        # NaN/inf anywhere in w, s or z reaches one of these (gap = s'z covers s and z)
+        ok = jnp.isfinite(new_e.gap + new_e.n_w + new_e.n_rp + new_e.n_Ez)
         status = jnp.where(ok, _classify(r, new, new_e, s), QPStatus.NUMERICAL_ERROR)
         status = jnp.where((status == QPStatus.UNSOLVED) & (alpha < s.min_step),
                            QPStatus.INSUFFICIENT_PROGRESS, status)
         it, e = jax.tree.map(lambda a, b: jnp.where(ok, a, b), (new, new_e), (it, e))
         return it, e, k + 1, status.astype(jnp.int32)
 
-    it, e, k, status = jax.lax.while_loop(cond, body, (it0, e0, jnp.int32(0), st0.astype(jnp.int32)))
+    carry = (it0, e0, jnp.int32(0), st0.astype(jnp.int32))
+    it, e, k, status = jax.lax.while_loop(cond, body, carry)
     status = jnp.where(status == QPStatus.UNSOLVED, QPStatus.MAX_ITERATIONS, status)
     soft = ((status == QPStatus.MAX_ITERATIONS) | (status == QPStatus.NUMERICAL_ERROR)
             | (status == QPStatus.INSUFFICIENT_PROGRESS))

@@ -1,0 +1,86 @@
+"""Timing of jaxtoss.qp: single jitted solve latency per backend, batched jax-backend throughput.
+
+QPs shaped like the release-state SQP's: n = 14 joint accelerations, m = 12 grasp rows of
+rank 6, box bounds. Compile time (first call) and run time (median of repeats) are reported
+apart. The Clarabel column is skipped where clarabel is not installed (e.g. a GPU machine).
+
+    python experiments/bench_qp.py [--x64] [--batches 1000 10000 100000] [--repeats 200]
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def make_qps(count, n=14, m=12, rank=6, seed=0):
+    """A batch of feasible SQP-shaped QPs as numpy arrays (leading dim ``count``)."""
+    from jaxtoss import qp as Q
+
+    rng = np.random.default_rng(seed)
+    J = rng.standard_normal((count, 6, n))
+    P = 2 * np.einsum("bki,bkj->bij", J, J) + 1e-3 * np.eye(n)
+    q = -2 * np.einsum("bki,bk->bi", J, rng.standard_normal((count, 6)))
+    A = rng.standard_normal((count, m, rank)) @ rng.standard_normal((count, rank, n))
+    x0 = rng.uniform(-0.5, 0.5, (count, n))
+    b = np.einsum("bij,bj->bi", A, x0)
+    lo, hi = -np.ones((count, n)), np.ones((count, n))
+    z = np.zeros((count, 0, n))
+    e = np.zeros((count, 0))
+    return Q.QP(P, q, A, b, lo, hi, z, e, e)
+
+
+def timed(f, *args, repeats):
+    t = time.perf_counter()
+    jax.block_until_ready(f(*args))
+    compile_s = time.perf_counter() - t
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(f(*args))
+        ts.append(time.perf_counter() - t)
+    return compile_s, float(np.median(ts))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--x64", action="store_true", help="float64 (default float32)")
+    ap.add_argument("--batches", type=int, nargs="*", default=[1000, 10000, 100000])
+    ap.add_argument("--repeats", type=int, default=200)
+    args = ap.parse_args(argv)
+    if args.x64:
+        jax.config.update("jax_enable_x64", True)
+    from jaxtoss import qp as Q
+
+    dtype = jnp.float64 if args.x64 else jnp.float32
+    print(f"device: {jax.devices()[0].device_kind}, dtype: {jnp.dtype(dtype).name}")
+    one = jax.tree.map(lambda a: jnp.asarray(a[0], dtype), make_qps(1))
+    backends = ["jax"] + (["clarabel"] if importlib.util.find_spec("clarabel") else [])
+    print("| backend | compile (s) | median single solve (us) | iterations | status |")
+    print("|---|---|---|---|---|")
+    for backend in backends:
+        f = jax.jit(lambda qp, b=backend: Q.solve(qp, backend=b))
+        c, t = timed(f, one, repeats=args.repeats)
+        sol = f(one)
+        print(f"| {backend} | {c:.2f} | {t * 1e6:.0f} | {int(sol.iterations)} | "
+              f"{Q.QPStatus(int(sol.status)).name} |")
+    if "clarabel" not in backends:
+        print("| clarabel | - | skipped (not installed) | - | - |")
+    print()
+    print("| batch (jax backend, vmap) | compile (s) | median time (s) | solves/s | converged |")
+    print("|---|---|---|---|---|")
+    f = jax.jit(jax.vmap(Q.solve))
+    for count in args.batches:
+        batch = jax.tree.map(lambda a: jnp.asarray(a, dtype), make_qps(count, seed=count))
+        c, t = timed(f, batch, repeats=max(3, min(args.repeats, 20)))
+        ok = float(jnp.mean(f(batch).converged))
+        print(f"| {count} | {c:.2f} | {t:.4f} | {count / t:.3g} | {ok:.4f} |")
+
+
+if __name__ == "__main__":
+    main()
