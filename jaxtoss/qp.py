@@ -776,12 +776,14 @@ def _clarabel_host(s: QPSettings, s_in: QPSettings, n, m, p, wide, packed):
 
     ``packed`` (..., N) holds every leaf of the QP raveled (one argument: each callback
     argument costs ~20 us of bookkeeping); leading dims are the vmap batch
-    (``vmap_method='broadcast_all'``), solved one after another. With ``wide`` the float64
-    result is returned as pairs of uint32: the callback may run on a thread where a
-    ``jax.enable_x64`` context is not active, and JAX would then canonicalise float64 to
-    float32 and reject the result.
+    (``vmap_method='broadcast_all'``), solved one after another. With ``wide`` float64 data
+    travel both ways as pairs of uint32: the callback may run on a thread where a
+    ``jax.enable_x64`` context is not active, and JAX would then silently round the float64
+    arguments to float32 (and reject float64 results).
     """
     packed = np.asarray(packed)
+    if wide:
+        packed = np.ascontiguousarray(packed).view(np.float64)
     batch = packed.shape[:-1]
     flat = packed.astype(np.float64).reshape((int(np.prod(batch)), packed.shape[-1]))
     cuts = np.cumsum(_sizes(n, m, p))[:-1]
@@ -803,6 +805,8 @@ def _solve_clarabel(qp: QP, s: QPSettings) -> QPSolution:
     size = 2 * n + m + p + 2
     packed = jnp.concatenate([jnp.ravel(a) for a in qp])
     wide = dtype == jnp.float64
+    if wide:
+        packed = jax.lax.bitcast_convert_type(packed, jnp.uint32).reshape(-1)
     out = jax.ShapeDtypeStruct((2 * size,), jnp.uint32) if wide else jax.ShapeDtypeStruct((size,), dtype)
     res = jax.pure_callback(functools.partial(_clarabel_host, s64, s_in, n, m, p, wide), out,
                             packed, vmap_method="broadcast_all")

@@ -178,6 +178,17 @@ def test_redundant_rows_multipliers(x64):
     np.testing.assert_allclose(qp.A_eq.T @ sj.y_eq, qp.A_eq.T @ sc.y_eq, rtol=1e-5, atol=1e-6)
 
 
+def test_clarabel_float64_survives_x64_context(x64):
+    """Under a ``jax.enable_x64`` context (thread-local) the callback may run on an XLA thread
+    without it; float64 data must still arrive unrounded (they travel as uint32 pairs).
+    Rounded to float32, J_c's dependent rows look independent and the multipliers explode."""
+    qp = grasp_qp(np.random.default_rng(11))
+    for _ in range(8):
+        sj, sc = Q.solve(qp), Q.solve(qp, backend="clarabel")
+        assert float(sc.dual_residual) <= 1e-8
+        assert float(jnp.max(jnp.abs(sc.y_eq))) < 1e3
+
+
 # ------------------------------------------------------------------------------------------
 # infeasible, unbounded, invalid
 # ------------------------------------------------------------------------------------------
