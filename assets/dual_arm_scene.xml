@@ -1,4 +1,4 @@
-<!-- Dual-arm toss scene for jaxtoss (facts: /work/shared/reference/setup.md, "Frames", "Objects").
+<!-- Dual-arm toss scene for jaxtoss (facts: the reference setup facts (shared/reference/setup.md), "Frames", "Objects").
 
 World frame = dual-arm frame: origin midway between the two bases at base height, x forward
 (towards the conveyor), z up; the bases stand on a 0.75 m table, so the floor is at z = -0.75.

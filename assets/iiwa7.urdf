@@ -1,5 +1,5 @@
 <?xml version="1.0"?>
-<!-- KUKA LBR iiwa 7 R800 for jaxtoss, written from /work/shared/reference/setup.md (the same numbers
+<!-- KUKA LBR iiwa 7 R800 for jaxtoss, written from the reference setup facts (shared/reference/setup.md) (the same numbers
      as iiwa7.xml). Serial chain link_0 -> ... -> link_7 -> flange -> tool; the "tool" link is
      the pad face, 0.115 m beyond the flange along its z axis. Collision geometry:
      primitive cylinders along the links and a box pad. Joint acceleration limits have no URDF

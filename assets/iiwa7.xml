@@ -1,4 +1,4 @@
-<!-- KUKA LBR iiwa 7 R800 for jaxtoss, written from /work/shared/reference/setup.md.
+<!-- KUKA LBR iiwa 7 R800 for jaxtoss, written from the reference setup facts (shared/reference/setup.md).
      Frames: body linkN is the URDF link N frame (joint N at its origin, axis z);
      body "tool" is the flange frame (fixed on link 7); site "tool" is the pad face,
      0.115 m beyond the flange along its z axis. Collision geoms are primitives:

@@ -1,5 +1,5 @@
 # Dual-arm robot (Hydra group "robot"; jaxtoss.robot.DualArm.from_config and
-# jaxtoss.robot.load_scene read these keys). Facts: /work/shared/reference/setup.md.
+# jaxtoss.robot.load_scene read these keys). Facts: the reference setup facts (shared/reference/setup.md).
 # Which arm is left is a choice: the authors' lab had the iiwa 7 on the left (base at +y).
 left: iiwa7
 right: iiwa14
