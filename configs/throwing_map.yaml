@@ -14,9 +14,11 @@ x64: false
 parameterisation: similarity   # similarity | planar | cartesian (see jaxtoss.throwing_map)
 # K: the candidates are fitted on sweep_rows training rows and scored on a validation slice
 # carved out of the *training* positions (validation_fraction); the held-out 1/3 is only used
-# for the final report. selection: "heldout" (lowest validation velocity RMSE) or "bic".
-n_components: [20, 40, 60, 80]
+# for the final report. selection: "heldout" (the smallest K whose validation velocity RMSE
+# is within selection_slack of the lowest one) or "bic" (lowest BIC).
+n_components: [20, 40, 60, 80, 120]
 selection: heldout
+selection_slack: 0.25
 validation_fraction: 0.1
 sweep_rows: 300000
 validation_rows: 20000
@@ -30,6 +32,7 @@ compare:
 
 # Final model: all training rows at the selected K (max_train_rows caps them; null = all).
 max_train_rows: null
+offgrid_rows: 20000         # fresh points, eta uniform in range, solved by min_speed_release
 eval_chunk: 65536
 figures: true
 model_name: throwing_map.npz

@@ -8,9 +8,11 @@ split for every eta). Steps:
    ``jaxtoss.throwing_map`` fitted on ``sweep_rows`` training rows, scored on held-out rows.
 2. Choice of K among ``n_components``: fitted on ``sweep_rows`` rows of the training positions
    minus a validation slice (``validation_fraction`` of the training positions), scored on that
-   slice (velocity RMSE; or BIC with ``selection=bic``). The held-out third is not used here.
+   slice: the smallest K whose validation velocity RMSE is within ``selection_slack`` of the
+   lowest (or the lowest BIC with ``selection=bic``). The held-out third is not used here.
 3. Final fit on all training rows at that K; held-out metrics (velocity RMSE, landing errors
-   with the exact model, per eta) on the whole held-out third.
+   with the exact model, per eta) on the whole held-out third; and ``offgrid_rows`` fresh
+   domain points with eta uniform in its range (the dataset has 20 values only), solved here.
 
 Writes into the Hydra run directory: ``throwing_map.npz`` (the model, with the training config
 and held-out metrics inside), ``metrics.json``, ``fig5_planar_parameters.png``,
@@ -21,11 +23,13 @@ Usage: ``python experiments/train_throwing_map.py dataset=data/shooting_small/da
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 import time
 
 import hydra
+from hydra.core.hydra_config import HydraConfig
 import jax
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
@@ -59,7 +63,7 @@ def run(cfg: DictConfig) -> dict:
         jax.config.update("jax_enable_x64", True)
     from jaxtoss import throwing_map as tmap
 
-    out = pathlib.Path.cwd()
+    out = pathlib.Path(HydraConfig.get().runtime.output_dir)
     dtype = np.float64 if cfg.x64 else np.float32
     path = pathlib.Path(hydra.utils.to_absolute_path(cfg.dataset))
     with np.load(path) as f:
@@ -127,7 +131,11 @@ def run(cfg: DictConfig) -> dict:
     if cfg.selection == "bic":
         best = min(sweep, key=lambda r: r["bic"])
     elif cfg.selection == "heldout":
-        best = min(sweep, key=lambda r: r["velocity_rmse"])
+        # The smallest K within selection_slack of the best validation RMSE: query cost grows
+        # linearly with K, accuracy saturates.
+        lowest = min(r["velocity_rmse"] for r in sweep)
+        best = min((r for r in sweep if r["velocity_rmse"] <= (1 + cfg.selection_slack) * lowest),
+                   key=lambda r: r["n_components"])
     else:
         raise ValueError(f"selection: expected 'heldout' or 'bic', got {cfg.selection!r}")
     k_best = best["n_components"]
@@ -140,53 +148,74 @@ def run(cfg: DictConfig) -> dict:
     tm, res = tmap.train(*final_rows, key, parameterisation=cfg.parameterisation,
                          n_components=int(k_best), **domain, **em)
     fit_s = time.perf_counter() - t0
-    overall = tmap.evaluate(tm, *test_rows, chunk_size=cfg.eval_chunk)
+    pred = tmap.predict_chunked(tm, *test_rows[:2], chunk_size=cfg.eval_chunk)
+    err, dist = tmap.landing_errors(*test_rows[:2], pred, chunk_size=cfg.eval_chunk)
+    overall = tmap.metrics(pred, test_rows[2], dist)
     per_eta = []
     for e in np.unique(test_rows[1]):
         sel = test_rows[1] == e
-        m = tmap.evaluate(tm, *(a[sel] for a in test_rows), chunk_size=cfg.eval_chunk)
+        m = tmap.metrics(pred[sel], test_rows[2][sel], dist[sel])
         per_eta.append({"eta": round(float(e), 6), **_round(m)})
     # Ground truth (dataset velocities) rolled out with the same model: the physics baseline.
-    _, d_truth = tmap.landing_errors(test_rows[0], test_rows[1], test_rows[2])
+    err_true, d_truth = tmap.landing_errors(*test_rows, chunk_size=cfg.eval_chunk)
     final = {"parameterisation": cfg.parameterisation, "n_components": int(k_best),
              "selection": cfg.selection, "bic_choice": int(k_bic), "fit_s": round(fit_s, 1),
              "em_iterations": int(res.infos[0].n_iter), "n_fit_rows": len(final_rows[0]),
              "heldout": _round(overall),
              "truth_landing_error_max": float(np.max(d_truth))}
     print("final", json.dumps(final), flush=True)
+    if cfg.offgrid_rows:
+        final["offgrid"] = offgrid_metrics(tm, int(cfg.offgrid_rows), cfg.seed + 6)
+        print("offgrid", json.dumps(final["offgrid"]), flush=True)
     summary_cfg = OmegaConf.to_container(cfg, resolve=True)
     info = {"train_config": summary_cfg, "dataset_config": ds_cfg, "dataset": path.name,
             "final": final, "per_eta": per_eta}
-    tm = tmap.ThrowingMap.from_gmm(tm.gmm(), tm.parameterisation,
-                                   (tm.in_loc, tm.in_scale, tm.out_loc, tm.out_scale),
-                                   eta_range=tm.eta_range, reach_range=tm.reach_range,
-                                   cone_half_angle=tm.cone_half_angle, info=info)
+    tm = dataclasses.replace(tm, info_json=json.dumps(info, sort_keys=True))
     model_path = tm.save(out / cfg.model_name)
     metrics = {**report, "comparison": comparison, "k_sweep": sweep, "final": final,
                "per_eta": per_eta}
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
     print(f"wrote {model_path} ({model_path.stat().st_size / 1024:.0f} KiB) and metrics.json")
+    np.savez(out / "heldout_predictions.npz", relative_landing=test_rows[0], eta=test_rows[1],
+             velocity=test_rows[2], predicted=pred, landing_distance=dist)
     if cfg.figures:
-        _figures(tm, test_rows, d_truth, out)
+        _figures(tm, test_rows, pred, (err, dist), (err_true, d_truth), out)
     return metrics
+
+
+def offgrid_metrics(tm, n, seed):
+    """Metrics on fresh domain points with eta drawn uniformly in ``eta_range`` (not only the
+    dataset's grid values), solved here with ``shooting.min_speed_release``."""
+    from jaxtoss import shooting
+    from jaxtoss import throwing_map as tmap
+
+    rng = np.random.default_rng(seed)
+    lo, hi = tm.reach_range
+    reach = rng.uniform(lo, hi, n)
+    a = np.arccos(rng.uniform(np.cos(tm.cone_half_angle), 1.0, n))
+    b = rng.uniform(0.0, 2.0 * np.pi, n)
+    d = np.stack([np.cos(a), np.sin(a) * np.cos(b), np.sin(a) * np.sin(b)], -1)
+    x = (reach[:, None] * d).astype(np.float32)
+    eta = rng.uniform(*tm.eta_range, n).astype(np.float32)
+    sol = shooting.min_speed_release(x, eta)
+    ok = np.asarray(sol.converged)
+    x, eta, v = x[ok], eta[ok], np.asarray(sol.velocity)[ok]
+    return {"solved": float(ok.mean()), **_round(tmap.evaluate(tm, x, eta, v))}
 
 
 # --------------------------------------------------------------------------------------------
 # Figures (the paper's Fig. 5, 7, 8, 9)
 
 
-def _figures(tm, test_rows, d_truth, out):
+def _figures(tm, test_rows, pred, landing_gmr, landing_true, out):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from jaxtoss import projectile, shooting
-    from jaxtoss import throwing_map as tmap
-
     x, eta, v = test_rows
     rng = np.random.default_rng(0)
-    pred = np.asarray(tm.predict(x, eta))
     r, z = np.hypot(x[:, 0], x[:, 1]), x[:, 2]
     speed = np.linalg.norm(v, axis=-1)
     angle = np.arctan2(v[:, 2], np.hypot(v[:, 0], v[:, 1]))
@@ -233,14 +262,16 @@ def _figures(tm, test_rows, d_truth, out):
     plt.close(fig)
 
     # Fig. 8: landing errors of GMR and of the physics (dataset) velocities.
-    err_gmr, d_gmr = tmap.landing_errors(x, eta, pred)
-    err_true, _ = tmap.landing_errors(x, eta, v)
+    err_gmr, d_gmr = landing_gmr
+    err_true, d_truth = landing_true
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.2))
     for i, ax in enumerate(axes[:2]):
         a = err_gmr[:, i][np.isfinite(err_gmr[:, i])]
-        ax.hist(a, bins=200, color="C0", label="GMR")
+        bins = np.linspace(a.min(), a.max(), 201)
+        ax.hist(a, bins=bins, color="C0", label="GMR")
         b = err_true[:, i][np.isfinite(err_true[:, i])]
-        ax.hist(b, bins=200, color="C3", alpha=0.6, label="physics")
+        ax.hist(np.clip(b, bins[0], bins[-1]), bins=bins, histtype="step", color="C3", lw=1.5,
+                label="physics (all in the centre bin)")
         ax.set_yscale("log")
         ax.set_xlabel(f"landing error {'xy'[i]} (m)")
         ax.legend(fontsize=7)
@@ -253,7 +284,8 @@ def _figures(tm, test_rows, d_truth, out):
     ax.set_xlabel("landing distance (m)")
     ax.set_ylabel("fraction within")
     ax.set_title(f"within 0.05 m: {np.mean(d_gmr <= 0.05):.4f}, 0.10 m: "
-                 f"{np.mean(d_gmr <= 0.10):.4f}", fontsize=8)
+                 f"{np.mean(d_gmr <= 0.10):.4f}; plane not reached: "
+                 f"{np.mean(~np.isfinite(d_gmr)):.4f}", fontsize=8)
     fig.suptitle("Fig. 8: held-out landing errors (z is exact: the landing plane is the "
                  "target's; physics max {:.1e} m)".format(float(np.max(d_truth))), fontsize=9)
     fig.tight_layout()

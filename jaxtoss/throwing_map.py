@@ -76,6 +76,8 @@ __all__ = [
     "targets",
     "train",
     "evaluate",
+    "metrics",
+    "predict_chunked",
     "landing_errors",
     "refine",
 ]
@@ -187,7 +189,7 @@ def targets(parameterisation: str, relative_landing, eta, velocity) -> jax.Array
 
 @functools.partial(
     jax.tree_util.register_dataclass,
-    data_fields=["gmr", "in_loc", "in_scale", "out_loc", "out_scale"],
+    data_fields=["gmr", "joint", "in_loc", "in_scale", "out_loc", "out_scale"],
     meta_fields=["parameterisation", "eta_range", "reach_range", "cone_half_angle", "info_json"],
 )
 @dataclasses.dataclass(frozen=True)
@@ -196,6 +198,7 @@ class ThrowingMap:
 
     Attributes:
       gmr: the ``mixture.GMRModel`` over standardised inputs and outputs.
+      joint: the fitted ``mixture.GMM`` it was conditioned from (kept for ``save``).
       in_loc: (D_in,) mean of the raw GMR inputs (training data).
       in_scale: (D_in,) standard deviation of the raw GMR inputs.
       out_loc: (D_out,) mean of the raw GMR outputs.
@@ -208,6 +211,7 @@ class ThrowingMap:
     """
 
     gmr: mixture.GMRModel
+    joint: mixture.GMM
     in_loc: jax.Array
     in_scale: jax.Array
     out_loc: jax.Array
@@ -243,7 +247,8 @@ class ThrowingMap:
         for name, a, d in zip(_ARRAY_KEYS, scaling, (d_in, d_in, d_out, d_out), strict=True):
             if a.shape != (d,):
                 raise ValueError(f"scaling: {name} must have shape ({d},), got {a.shape}")
-        return cls(mixture.condition(gmm, tuple(range(d_in))), *scaling,
+        gmm = mixture.GMM(*(jnp.asarray(a) for a in gmm))
+        return cls(mixture.condition(gmm, tuple(range(d_in))), gmm, *scaling,
                    parameterisation=parameterisation,
                    eta_range=(float(eta_range[0]), float(eta_range[1])),
                    reach_range=(float(reach_range[0]), float(reach_range[1])),
@@ -328,24 +333,8 @@ class ThrowingMap:
         return path
 
     def gmm(self) -> mixture.GMM:
-        """The joint GMM over standardised ``[inputs, outputs]`` (rebuilt from ``gmr``)."""
-        g = self.gmr
-        whiten = g.inputs.whiten
-        chol = jnp.linalg.inv(whiten)
-        s_ii = chol @ jnp.swapaxes(chol, -1, -2)
-        d = s_ii.shape[-1]
-        log_w = g.inputs.log_norm + 0.5 * d * math.log(2 * math.pi) + jnp.sum(
-            jnp.log(jnp.diagonal(chol, axis1=-2, axis2=-1)), axis=-1)
-        w = jnp.exp(log_w - jax.scipy.special.logsumexp(log_w))
-        mu_i = g.inputs.mean
-        mu_o = g.offset + jnp.einsum("koi,ki->ko", g.gain, mu_i)
-        s_oi = g.gain @ s_ii
-        s_oo = g.cond_cov + s_oi @ jnp.swapaxes(g.gain, -1, -2)
-        top = jnp.concatenate([s_ii, jnp.swapaxes(s_oi, -1, -2)], axis=-1)
-        bottom = jnp.concatenate([s_oi, s_oo], axis=-1)
-        cov = jnp.concatenate([top, bottom], axis=-2)
-        cov = 0.5 * (cov + jnp.swapaxes(cov, -1, -2))
-        return mixture.GMM(w, jnp.concatenate([mu_i, mu_o], axis=-1), cov)
+        """The joint GMM over standardised ``[inputs, outputs]`` (what ``save`` writes)."""
+        return self.joint
 
     def astype(self, dtype) -> ThrowingMap:
         """The same map with every array cast to ``dtype``."""
@@ -485,47 +474,111 @@ def _broadcast(relative_landing, eta):
 # Kernels (one point, then vmapped)
 
 
-def _gmr_value_jac(g: mixture.GMRModel, x):
-    """Eq. 9 and its closed-form Jacobian (Eq. 44-51, log domain) at one point x (D_in,).
+def _dot_last(a, b):
+    """``sum_j a[..., j] b[..., j]`` unrolled: elementwise only, so that it fuses (XLA:CPU)."""
+    out = a[..., 0] * b[..., 0]
+    for j in range(1, a.shape[-1]):
+        out = out + a[..., j] * b[..., j]
+    return out
 
-    The same algebra as ``mixture.regress_with_jacobian``, written with broadcast products and
-    reductions instead of mat-vecs: with D_in <= 4 these fuse into a few XLA kernels, which is
-    what single-query latency on a CPU depends on (checked against mixture in the tests).
+
+def _matmul(a, b):
+    """(m, n) @ (n, p) for tiny matrices, unrolled."""
+    return _dot_last(a[:, None, :], jnp.swapaxes(b, 0, 1)[None, :, :])
+
+
+def _gmr_sums(g: mixture.GMRModel, x, with_jacobian: bool):
+    """Normalised sums over the components at one point x (D_in,) for Eq. 9 and Eq. 44-51.
+
+    Written for single-query latency: the small contractions are unrolled (elementwise), the
+    softmax of Eq. 46 is folded into *one* weighted reduction over the K components of
+    ``[1, mu^k, g^k, mu^k (g^k)^T + S^k]``; XLA:CPU then runs a handful of kernels instead of
+    dozens (checked against ``mixture.regress_with_jacobian`` in the tests).
     """
     xc = x - g.center
-    z = jnp.sum(g.inputs.whiten * xc, axis=-1) - g.whitened_mean  # (K, D_in)
-    h = jax.nn.softmax(g.inputs.log_norm - 0.5 * jnp.sum(z * z, axis=-1))  # Eq. 46
-    mu = jnp.sum(g.gain * xc, axis=-1) + g.offset_at_center  # (K, D_out), c^k + S^k x
-    grad = -jnp.sum(g.inputs.whiten * z[:, :, None], axis=1)  # (K, D_in), -Sigma^-1 (x - mu)
-    value = jnp.sum(h[:, None] * mu, axis=0)
-    h_grad = jnp.sum(h[:, None] * grad, axis=0)
+    whiten = g.inputs.whiten  # (K, D_in, D_in)
+    z = _dot_last(whiten, xc) - g.whitened_mean  # (K, D_in)
+    logit = g.inputs.log_norm - 0.5 * _dot_last(z, z)  # log(alpha^k N^k), Eq. 46
+    mu = _dot_last(g.gain, xc) + g.offset_at_center  # (K, D_out), c^k + S^k x (Eq. 44)
+    k, d_out = mu.shape
+    cols = [jnp.ones_like(logit)[:, None], mu]
+    if with_jacobian:
+        grad = -_dot_last(jnp.swapaxes(whiten, -1, -2), z[:, None, :])  # -Sigma^-1 (x - mu)
+        cols += [grad, (mu[:, :, None] * grad[:, None, :] + g.gain).reshape(k, -1)]
+    # Shift by the largest log-normaliser (a constant, >= every logit) instead of the running
+    # max, which would cost two more reductions; the floor keeps a query far from every
+    # component (out of domain) finite instead of 0 / 0.
+    w = jnp.exp(jnp.maximum(logit - jnp.max(g.inputs.log_norm), -80.0))
+    sums = jnp.sum(w[:, None] * jnp.concatenate(cols, axis=-1), axis=0)
+    return sums[1:] / sums[0]
+
+
+def _gmr_value_jac(g: mixture.GMRModel, x):
+    """Eq. 9 and its closed-form Jacobian (Eq. 44-51, log domain) at one point x (D_in,)."""
+    d_out, d_in = g.gain.shape[-2:]
+    s = _gmr_sums(g, x, True)
+    value, h_grad = s[:d_out], s[d_out:d_out + d_in]
     # dh^k/dx = h^k (g^k - sum_j h^j g^j) (Eq. 47 divided through by D).
-    jac = jnp.sum(h[:, None, None] * (mu[:, :, None] * grad[:, None, :] + g.gain), axis=0)
-    return value, jac - value[:, None] * h_grad[None, :]
-
-
-def _regress_std(tm: ThrowingMap, f):
-    """Raw inputs f (D_in,) -> raw outputs (D_out,), and d out / d f (D_out, D_in)."""
-    z = (f - tm.in_loc) / tm.in_scale
-    y, jac = _gmr_value_jac(tm.gmr, z)
-    return y * tm.out_scale + tm.out_loc, jac * (tm.out_scale[:, None] / tm.in_scale[None, :])
+    jac = s[d_out + d_in:].reshape(d_out, d_in) - value[:, None] * h_grad[None, :]
+    return value, jac
 
 
 def _predict_one(tm: ThrowingMap, x, eta):
     p = tm.parameterisation
-    f = _features_one(p, x, eta)
-    z = (f - tm.in_loc) / tm.in_scale
-    y = mixture.regress(tm.gmr, z) * tm.out_scale + tm.out_loc
+    z = (_features_one(p, x, eta) - tm.in_loc) / tm.in_scale
+    y = _gmr_sums(tm.gmr, z, False) * tm.out_scale + tm.out_loc
     return _decode_one(p, x, y)
 
 
 def _predict_jac_one(tm: ThrowingMap, x, eta):
     p = tm.parameterisation
+    if p == "similarity":
+        return _predict_jac_similarity(tm, x, eta)
     f, jf = _value_and_jacfwd(lambda x: _features_one(p, x, eta), x)
-    y, jy = _regress_std(tm, f)
+    y, jy = _gmr_value_jac(tm.gmr, (f - tm.in_loc) / tm.in_scale)
+    y = y * tm.out_scale + tm.out_loc
+    jy = jy * (tm.out_scale[:, None] / tm.in_scale[None, :])
     v, jdx = _value_and_jacfwd(lambda x: _decode_one(p, x, y), x)
     jdy = jax.jacfwd(lambda y: _decode_one(p, x, y))(y)
-    return v, jdx + jdy @ (jy @ jf)
+    return v, jdx + _matmul(jdy, _matmul(jy, jf))
+
+
+def _predict_jac_similarity(tm: ThrowingMap, x, eta):
+    """``_predict_jac_one`` for "similarity" with the coordinate Jacobians written out.
+
+    Same values as the generic path (autodiff of the coordinate changes; a test compares them),
+    in fewer XLA kernels. With ``rho = |x|``, ``r = |(x, y)|``, ``alpha = atan2(z, r)``,
+    ``phi = atan2(y, x)``, ``S = sqrt(g (rho + z)) exp(u / 2)``, ``theta = pi/4 + alpha/2 +
+    delta`` and ``v = S d(theta, phi)``::
+
+        dv = d dS + S d_theta dtheta + S d_phi dphi,
+        dS = S ((e_rho + e_z) / (2 (rho + z)) + du / 2),  dtheta = dalpha / 2 + ddelta.
+    """
+    rho, r, z, alpha, phi = _polar(x)
+    s = eta * rho
+    y, jy = _gmr_value_jac(tm.gmr, (jnp.stack([alpha, s]) - tm.in_loc) / tm.in_scale)
+    u, delta = y * tm.out_scale + tm.out_loc
+    jy = jy * (tm.out_scale[:, None] / tm.in_scale[None, :])  # d(u, delta) / d(alpha, s)
+    rho2 = rho * rho
+    e_rho = x / rho
+    d_alpha = jnp.stack([-z * x[0] / (r * rho2), -z * x[1] / (r * rho2), r / rho2])
+    d_s = eta * e_rho
+    d_u = jy[0, 0] * d_alpha + jy[0, 1] * d_s
+    d_delta = jy[1, 0] * d_alpha + jy[1, 1] * d_s
+    r2 = r * r
+    d_phi = jnp.stack([-x[1] / r2, x[0] / r2, jnp.zeros_like(r)])
+    rz = jnp.maximum(rho + z, 1e-30)
+    speed = _safe_sqrt(GRAVITY * rz) * jnp.exp(0.5 * u)
+    d_speed = speed * (0.5 * (e_rho + jnp.array([0.0, 0.0, 1.0], x.dtype)) / rz + 0.5 * d_u)
+    theta = 0.25 * math.pi + 0.5 * alpha + delta
+    d_theta = 0.5 * d_alpha + d_delta
+    ct, st, cp, sp = jnp.cos(theta), jnp.sin(theta), jnp.cos(phi), jnp.sin(phi)
+    direction = jnp.stack([ct * cp, ct * sp, st])
+    dir_theta = jnp.stack([-st * cp, -st * sp, ct])
+    dir_phi = jnp.stack([-ct * sp, ct * cp, jnp.zeros_like(ct)])
+    jac = (direction[:, None] * d_speed[None, :]
+           + speed * (dir_theta[:, None] * d_theta[None, :] + dir_phi[:, None] * d_phi[None, :]))
+    return speed * direction, jac
 
 
 def _value_and_jacfwd(fn, x):
@@ -655,6 +708,65 @@ def landing_errors(relative_landing, eta, velocity, *, chunk_size=65536, step=DE
     return err, np.linalg.norm(err, axis=-1)
 
 
+def predict_chunked(tm: ThrowingMap, relative_landing, eta, *, chunk_size: int = 65536):
+    """``tm.predict`` without domain checks, in chunks (for large evaluation sets).
+
+    Args:
+      tm: the map. relative_landing: (M, 3). eta: (M,). chunk_size: rows per jitted call.
+
+    Returns:
+      (M, 3) numpy array of predicted velocities.
+    """
+    x = np.asarray(relative_landing)
+    e = np.broadcast_to(np.asarray(eta), x.shape[:1])
+    out = [np.asarray(_predict_flat(tm, jnp.asarray(x[s:s + chunk_size]),
+                                    jnp.asarray(e[s:s + chunk_size])))
+           for s in range(0, len(x), chunk_size)]
+    return np.concatenate(out) if out else np.zeros((0, 3), x.dtype)
+
+
+def metrics(predicted, velocity, landing_distance=None) -> dict:
+    """Accuracy summary of predicted against exact release velocities.
+
+    Args:
+      predicted: (M, 3) predicted velocities (m/s).
+      velocity: (M, 3) exact minimum-speed velocities (m/s).
+      landing_distance: (M,) optional landing distances of the predicted releases (m; inf
+        where the plane is not reached), from ``landing_errors``.
+
+    Returns:
+      dict with ``n``, ``velocity_rmse`` (RMS of the error norm, m/s), ``velocity_rmse_xyz``,
+      ``velocity_error_p99``, ``velocity_error_max``, ``relative_speed_error_max``; with
+      ``landing_distance`` also ``landing_within_0.05``, ``landing_within_0.10``,
+      ``landing_error_p50/p90/p99/p999``, ``landing_error_max`` (m) and ``landing_unreached``
+      (fraction).
+    """
+    pred, v = np.asarray(predicted), np.asarray(velocity)
+    dv = pred - v
+    norm = np.linalg.norm(dv, axis=-1)
+    out = {
+        "n": int(len(v)),
+        "velocity_rmse": float(np.sqrt(np.mean(norm**2))),
+        "velocity_rmse_xyz": [float(a) for a in np.sqrt(np.mean(dv**2, axis=0))],
+        "velocity_error_p99": float(np.percentile(norm, 99)),
+        "velocity_error_max": float(norm.max()),
+        "relative_speed_error_max": float(np.max(np.abs(
+            np.linalg.norm(pred, axis=-1) / np.linalg.norm(v, axis=-1) - 1))),
+    }
+    if landing_distance is not None:
+        d = np.asarray(landing_distance)
+        out.update({
+            "landing_within_0.05": float(np.mean(d <= 0.05)),
+            "landing_within_0.10": float(np.mean(d <= 0.10)),
+            # "higher": an order statistic, so that unreached (inf) rows give inf, not NaN.
+            **{f"landing_error_p{n}": float(np.percentile(d, q, method="higher"))
+               for n, q in (("50", 50), ("90", 90), ("99", 99), ("999", 99.9))},
+            "landing_error_max": float(np.max(d)),
+            "landing_unreached": float(np.mean(~np.isfinite(d))),
+        })
+    return out
+
+
 def evaluate(tm: ThrowingMap, relative_landing, eta, velocity, *, landing: bool = True,
              chunk_size: int = 65536) -> dict:
     """Held-out metrics of a map against exact minimum-speed solutions.
@@ -664,45 +776,16 @@ def evaluate(tm: ThrowingMap, relative_landing, eta, velocity, *, landing: bool 
       relative_landing: (M, 3) landing points (m).
       eta: (M,) drag parameter (1/m).
       velocity: (M, 3) exact minimum-speed release velocities (m/s).
-      landing: also roll the predicted releases out with the exact model (slower).
+      landing: also roll the predicted releases out with the exact model (``landing_errors``).
       chunk_size: rows per jitted call.
 
     Returns:
-      dict with ``n``, ``velocity_rmse`` (RMS of the error norm, m/s), ``velocity_rmse_xyz``,
-      ``velocity_error_p99`` and ``_max``, ``relative_speed_error_max``; with ``landing``:
-      ``landing_within_0.05``, ``landing_within_0.10``, ``landing_error_p50/p90/p99/p999/max``
-      (m), ``landing_unreached``, and ``errors`` is not included (see ``landing_errors``).
+      The dict of ``metrics``.
     """
-    x = np.asarray(relative_landing)
-    e = np.asarray(eta)
-    v = np.asarray(velocity)
-    pred = np.concatenate([np.asarray(_predict_flat(tm, jnp.asarray(x[s:s + chunk_size]),
-                                                    jnp.asarray(e[s:s + chunk_size])))
-                           for s in range(0, len(x), chunk_size)])
-    dv = pred - v
-    norm = np.linalg.norm(dv, axis=-1)
-    out = {
-        "n": int(len(x)),
-        "velocity_rmse": float(np.sqrt(np.mean(norm**2))),
-        "velocity_rmse_xyz": [float(a) for a in np.sqrt(np.mean(dv**2, axis=0))],
-        "velocity_error_p99": float(np.percentile(norm, 99)),
-        "velocity_error_max": float(norm.max()),
-        "relative_speed_error_max": float(np.max(np.abs(
-            np.linalg.norm(pred, axis=-1) / np.linalg.norm(v, axis=-1) - 1))),
-    }
-    if landing:
-        _, d = landing_errors(x, e, pred, chunk_size=chunk_size)
-        out.update({
-            "landing_within_0.05": float(np.mean(d <= 0.05)),
-            "landing_within_0.10": float(np.mean(d <= 0.10)),
-            "landing_error_p50": float(np.percentile(d, 50)),
-            "landing_error_p90": float(np.percentile(d, 90)),
-            "landing_error_p99": float(np.percentile(d, 99)),
-            "landing_error_p999": float(np.percentile(d, 99.9)),
-            "landing_error_max": float(np.max(d)),
-            "landing_unreached": float(np.mean(~np.isfinite(d))),
-        })
-    return out
+    pred = predict_chunked(tm, relative_landing, eta, chunk_size=chunk_size)
+    d = (landing_errors(relative_landing, eta, pred, chunk_size=chunk_size)[1] if landing
+         else None)
+    return metrics(pred, velocity, d)
 
 
 # --------------------------------------------------------------------------------------------
@@ -725,28 +808,44 @@ class RefineResult(NamedTuple):
 
 
 def refine(relative_landing, eta, velocity, *, iterations: int = 3, tol: float = 1e-3,
-           step: float = DEFAULT_STEP, max_time: float = DEFAULT_MAX_TIME) -> RefineResult:
+           mode: str = "horizontal", step: float = DEFAULT_STEP,
+           max_time: float = DEFAULT_MAX_TIME) -> RefineResult:
     """Newton steps on the landing error through the differentiable rollout (Eq. 8).
 
     The release is at the origin, the target at ``relative_landing``; the landing point is where
-    the flight first descends through the target's plane (``projectile.landing``). Each step
-    solves ``J dv = -e`` for the horizontal landing error ``e`` (2 equations, 3 unknowns) with
-    the least-norm ``dv = -J^T (J J^T)^-1 e``, ``J = d landing_xy / dv`` by forward-mode
-    autodiff. A step is accepted only when it reaches the plane and reduces the error; otherwise
-    its length is divided by 4 for the next try. A velocity that does not reach the plane is
-    scaled up by 2 % per iteration until it does. Jit/vmap compatible.
+    the flight first descends through the target's plane (``projectile.landing``), and ``e`` is
+    its horizontal error (2 equations). ``J = d e / d v`` comes from forward-mode autodiff of
+    the rollout. Two updates:
+
+    * ``mode="horizontal"`` (default): solve the 2 x 2 system for ``(v_x, v_y)`` with ``v_z``
+      fixed. The flight time to the plane is set mostly by ``v_z``, so the horizontal landing
+      point is nearly linear in ``(v_x, v_y)``: well conditioned even for steep throws whose
+      apex barely clears the target plane, where changing ``v_z`` moves the landing point
+      violently (or loses the plane altogether).
+    * ``mode="least_norm"``: the least-norm full-velocity step ``dv = -J^T (J J^T)^-1 e``.
+
+    A step is accepted only when the flight still reaches the plane and the error decreases;
+    otherwise its length is halved for the next iteration. A velocity that does not reach the
+    plane at all gets ``v_z <- max(v_z + 0.03 |v|, 1.05 sqrt(2 g z))`` per iteration until it
+    does. Jit/vmap compatible.
 
     Args:
       relative_landing: (..., 3) target relative to the release point (m).
       eta: (...,) drag parameter (1/m).
       velocity: (..., 3) initial release velocity, e.g. ``ThrowingMap.predict`` (m/s).
-      iterations: static number of Newton steps (each costs one rollout with 3 tangents).
+      iterations: static number of Newton steps (each costs one rollout with 2 or 3 tangents).
       tol: landing error (m) below which a result counts as converged.
+      mode: static, ``"horizontal"`` or ``"least_norm"``.
       step, max_time: rollout settings of ``projectile.landing``.
 
     Returns:
       ``RefineResult`` with the broadcast batch shape.
+
+    Raises:
+      ValueError: in eager mode, wrong shapes, non-finite values or an unknown ``mode``.
     """
+    if mode not in ("horizontal", "least_norm"):
+        raise ValueError(f"mode: expected 'horizontal' or 'least_norm', got {mode!r}")
     check_array("relative_landing", relative_landing, last_dims=(3,))
     check_array("velocity", velocity, last_dims=(3,))
     check_array("eta", eta)
@@ -759,47 +858,62 @@ def refine(relative_landing, eta, velocity, *, iterations: int = 3, tol: float =
     v = jnp.broadcast_to(v.astype(dtype), batch + (3,)).reshape(-1, 3)
     e = jnp.broadcast_to(e.astype(dtype), batch).reshape(-1)
     vel, err, ok = _refine_flat(x, e, v, jnp.asarray(tol, dtype), iterations=int(iterations),
-                                step=step, max_time=max_time)
+                                n_free=2 if mode == "horizontal" else 3, step=step,
+                                max_time=max_time)
     return RefineResult(vel.reshape(batch + (3,)), err.reshape(batch), ok.reshape(batch))
 
 
-def _landing_with_jacobian(x, eta, v, step, max_time):
-    """x, v: (n, 3), eta: (n,) -> horizontal error (n, 2), d error / d v (n, 2, 3), reached."""
+def _landing_with_jacobian(x, eta, v, n_free, step, max_time):
+    """x, v: (n, 3), eta: (n,) -> horizontal error (n, 2), its Jacobian with respect to the
+    first ``n_free`` velocity components (n, 2, n_free), reached (n,)."""
 
     def land(v):
         lnd = landing(jnp.zeros_like(x), v, eta, x[:, 2], step=step, max_time=max_time)
         return lnd.position[:, :2] - x[:, :2]
 
     err, lin = jax.linearize(land, v)
-    eye = jnp.eye(3, dtype=v.dtype)
-    cols = jax.vmap(lambda t: lin(jnp.broadcast_to(t, v.shape)))(eye)  # (3, n, 2)
+    eye = jnp.eye(3, dtype=v.dtype)[:n_free]
+    cols = jax.vmap(lambda t: lin(jnp.broadcast_to(t, v.shape)))(eye)  # (n_free, n, 2)
     jac = jnp.moveaxis(cols, 0, -1)
     reached = jnp.all(jnp.isfinite(err), axis=-1)
-    return jnp.where(reached[:, None], err, 0.0), jnp.where(reached[:, None, None], jac, 0.0), \
-        reached
+    return (jnp.where(reached[:, None], err, 0.0), jnp.where(reached[:, None, None], jac, 0.0),
+            reached)
 
 
-@functools.partial(jax.jit, static_argnames=("iterations", "step", "max_time"))
-def _refine_flat(x, eta, v, tol, *, iterations, step, max_time):
-    err, jac, reached = _landing_with_jacobian(x, eta, v, step, max_time)
+@functools.partial(jax.jit, static_argnames=("iterations", "n_free", "step", "max_time"))
+def _refine_flat(x, eta, v, tol, *, iterations, n_free, step, max_time):
+    err, jac, reached = _landing_with_jacobian(x, eta, v, n_free, step, max_time)
     dist = jnp.where(reached, jnp.linalg.norm(err, axis=-1), jnp.inf)
     lam = jnp.ones_like(eta)
+    eye2 = jnp.eye(2, dtype=v.dtype)
 
     def body(_, carry):
         v, err, jac, reached, dist, lam = carry
-        jjt = jac @ jnp.swapaxes(jac, -1, -2)  # (n, 2, 2)
-        jjt = jjt + 1e-12 * jnp.eye(2, dtype=v.dtype) * jnp.trace(jjt, axis1=-2,
-                                                                   axis2=-1)[:, None, None]
-        w = jnp.linalg.solve(jjt, err[..., None])[..., 0]
-        dv = -jnp.einsum("nij,ni->nj", jac, w)
+        if n_free == 2:  # J (2 x 2) d(v_x, v_y) = -e
+            a = jac + 1e-12 * eye2 * jnp.max(jnp.abs(jac), axis=(-2, -1))[:, None, None]
+            dv = -jnp.linalg.solve(a, err[..., None])[..., 0]
+            dv = jnp.concatenate([dv, jnp.zeros_like(dv[:, :1])], axis=-1)
+        else:  # least norm: dv = -J^T (J J^T)^-1 e
+            jjt = jac @ jnp.swapaxes(jac, -1, -2)
+            jjt = jjt + 1e-12 * eye2 * jnp.trace(jjt, axis1=-2, axis2=-1)[:, None, None]
+            w = jnp.linalg.solve(jjt, err[..., None])[..., 0]
+            dv = -jnp.einsum("nij,ni->nj", jac, w)
         dv = jnp.where(jnp.all(jnp.isfinite(dv), axis=-1, keepdims=True), dv, 0.0)
-        cand = jnp.where(reached[:, None], v + lam[:, None] * dv, 1.02 * v)
-        c_err, c_jac, c_reached = _landing_with_jacobian(x, eta, cand, step, max_time)
+        # Below the plane: at least the drag-free vertical speed that reaches it, +5 %.
+        vz_min = 1.05 * jnp.sqrt(2.0 * GRAVITY * jnp.maximum(x[:, 2], 0.0))
+        vz_lift = jnp.maximum(v[:, 2] + 0.03 * jnp.linalg.norm(v, axis=-1), vz_min)
+        cand = jnp.where(reached[:, None], v + lam[:, None] * dv, v.at[:, 2].set(vz_lift))
+        c_err, c_jac, c_reached = _landing_with_jacobian(x, eta, cand, n_free, step, max_time)
         c_dist = jnp.where(c_reached, jnp.linalg.norm(c_err, axis=-1), jnp.inf)
         take = c_reached & ((c_dist < dist) | ~reached)
-        keep = lambda a, b: jnp.where(take.reshape(take.shape + (1,) * (a.ndim - 1)), a, b)
-        return (keep(cand, v), keep(c_err, err), keep(c_jac, jac), take | reached,
-                keep(c_dist, dist), jnp.where(take, 1.0, 0.25 * lam))
+        grow = (~reached) & (~c_reached)  # still below the plane: keep lifting
+
+        def keep(a, b):
+            return jnp.where(take.reshape(take.shape + (1,) * (a.ndim - 1)), a, b)
+
+        v_next = jnp.where(grow[:, None], cand, keep(cand, v))
+        return (v_next, keep(c_err, err), keep(c_jac, jac), take | reached,
+                keep(c_dist, dist), jnp.where(take | grow, 1.0, 0.5 * lam))
 
     carry = (v, err, jac, reached, dist, lam)
     v, err, jac, reached, dist, lam = jax.lax.fori_loop(0, iterations, body, carry)

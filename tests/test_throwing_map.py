@@ -1,0 +1,327 @@
+"""Inverse throwing map: shipped model accuracy on fresh shooting solutions, Jacobians against
+finite differences and the closed-form GMR chain, jit/vmap, refine, domain flags, files."""
+
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxtoss import mixture, projectile, shooting
+from jaxtoss import throwing_map as T
+from jaxtoss.resources import asset_path
+
+CONE = 5 * math.pi / 12
+
+
+def domain_points(n, seed=0, eta_high=0.3):
+    """Relative landing points in the trained domain: reach 0.05-2.5 m, cone 5 pi/12 about +x."""
+    rng = np.random.default_rng(seed)
+    reach = rng.uniform(0.05, 2.5, n)
+    a = np.arccos(rng.uniform(math.cos(CONE), 1.0, n))
+    b = rng.uniform(0, 2 * np.pi, n)
+    d = np.stack([np.cos(a), np.sin(a) * np.cos(b), np.sin(a) * np.sin(b)], -1)
+    return (reach[:, None] * d).astype(np.float32), rng.uniform(0.0, eta_high, n).astype(
+        np.float32)
+
+
+@pytest.fixture(scope="module")
+def solved():
+    """One min_speed_release call: 200 fresh test points + 3 x 600 tiny-training rows."""
+    x_test, e_test = domain_points(200, seed=11)
+    x_tr, _ = domain_points(600, seed=12)
+    etas = np.array([0.0, 0.15, 0.3], np.float32)
+    x_hi = np.array([[0.3, 0.1, 0.98]], np.float32)  # a high target: elevation 72 deg
+    x_all = np.concatenate([x_test, x_hi, np.tile(x_tr, (3, 1))])
+    e_all = np.concatenate([e_test, [0.1], np.repeat(etas, len(x_tr))]).astype(np.float32)
+    out = shooting.min_speed_release(x_all, e_all)
+    assert bool(np.all(out.converged))
+    v = np.asarray(out.velocity)
+    return dict(x_test=x_test, e_test=e_test, v_test=v[:200], x_hi=x_hi, e_hi=e_all[200:201],
+                v_hi=v[200:201], x_tr=x_all[201:], e_tr=e_all[201:], v_tr=v[201:])
+
+
+@pytest.fixture(scope="module")
+def tiny(solved):
+    tm, _ = T.train(solved["x_tr"], solved["e_tr"], solved["v_tr"], jax.random.key(0),
+                    n_components=8, eta_range=(0.0, 0.3), reach_range=(0.05, 2.5),
+                    cone_half_angle=CONE, info={"note": "tiny test model"})
+    return tm
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    return T.ThrowingMap.default()
+
+
+# ---- the shipped model ----------------------------------------------------------------------
+
+
+def test_shipped_asset_metadata(shipped):
+    path = asset_path("throwing_map.npz")
+    assert path.stat().st_size < 1_000_000
+    lo, hi = shipped.eta_range
+    assert lo <= 0.0 and hi >= 0.2
+    assert shipped.parameterisation in T.PARAMETERISATIONS
+    info = shipped.info
+    assert info["final"]["heldout"]["velocity_rmse"] <= 0.03
+    assert "train_config" in info and "per_eta" in info
+    assert shipped.reach_range[0] <= 0.05 + 1e-6 and shipped.reach_range[1] >= 2.5 - 1e-6
+
+
+def test_shipped_accuracy_on_fresh_points(shipped, solved):
+    x, e, v = solved["x_test"], solved["e_test"], solved["v_test"]
+    pred = np.asarray(shipped.predict(x, e))
+    rmse = float(np.sqrt(np.mean(np.sum((pred - v) ** 2, -1))))
+    assert rmse <= 0.03
+    _, d = T.landing_errors(x, e, pred)
+    assert np.mean(d <= 0.05) >= 0.99
+    # The exact solutions land on their targets: the error above is the map's.
+    _, d_true = T.landing_errors(x, e, v)
+    assert np.max(d_true) < 1e-3
+
+
+# ---- Jacobians ------------------------------------------------------------------------------
+
+
+def test_jacobian_matches_central_differences(shipped, x64):
+    tm = shipped.astype(jnp.float64)
+    x, e = domain_points(12, seed=5)
+    x, e = x.astype(np.float64), e.astype(np.float64)
+    jac = np.asarray(tm.jacobian(x, e))
+    h = 1e-6
+    fd = np.stack([(np.asarray(tm.predict(x + h * np.eye(3)[j], e))
+                    - np.asarray(tm.predict(x - h * np.eye(3)[j], e))) / (2 * h)
+                   for j in range(3)], -1)
+    np.testing.assert_allclose(jac, fd, rtol=1e-6, atol=1e-6 * np.abs(fd).max())
+
+
+def random_map(parameterisation, k=5, seed=0):
+    """A map from a random (valid) GMM: enough for algebra checks, no EM to compile."""
+    d_in, d_out = T._N_IN[parameterisation], T._N_OUT[parameterisation]
+    d = d_in + d_out
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(k, d, d)) * 0.5
+    cov = a @ np.swapaxes(a, -1, -2) + 0.2 * np.eye(d)
+    gmm = mixture.GMM(jnp.asarray(rng.dirichlet(np.ones(k))), jnp.asarray(rng.normal(size=(k, d))),
+                      jnp.asarray(cov))
+    scaling = (rng.uniform(-0.5, 0.5, d_in), rng.uniform(0.3, 1.0, d_in),
+               rng.uniform(-0.1, 0.1, d_out), rng.uniform(0.05, 0.3, d_out))
+    if parameterisation == "planar":
+        scaling[2][:] = (0.6, 3.0)  # theta, speed
+    return T.ThrowingMap.from_gmm(gmm, parameterisation, scaling, eta_range=(0.0, 0.3),
+                                  reach_range=(0.05, 2.5), cone_half_angle=CONE)
+
+
+@pytest.mark.parametrize("parameterisation", T.PARAMETERISATIONS)
+def test_jacobian_closed_form_chain_and_autodiff(parameterisation, x64):
+    tm = random_map(parameterisation)
+    x, e = domain_points(4, seed=6)
+    x, e = x.astype(np.float64), e.astype(np.float64)
+    jac = np.asarray(tm.jacobian(x, e))
+    # 1. autodiff through the whole composition (mixture.regress, no closed form).
+    auto = np.asarray(jax.vmap(jax.jacfwd(lambda x, e: T._predict_one(tm, x, e)))(x, e))
+    np.testing.assert_allclose(jac, auto, rtol=1e-9, atol=1e-9)
+    # 2. by hand: features -> standardise -> mixture's closed-form GMR Jacobian (Eq. 44-51)
+    #    -> unstandardise -> velocity.
+    f = lambda x, e: T._features_one(parameterisation, x, e)  # noqa: E731
+    dec = lambda x, y: T._decode_one(parameterisation, x, y)  # noqa: E731
+    feats = np.asarray(jax.vmap(f)(x, e))
+    jf = np.asarray(jax.vmap(jax.jacfwd(f))(x, e))
+    zin = (feats - np.asarray(tm.in_loc)) / np.asarray(tm.in_scale)
+    jg = np.asarray(mixture.regress_jacobian_closed_form(tm.gmr, zin))
+    y = np.asarray(mixture.regress(tm.gmr, zin)) * np.asarray(tm.out_scale) + np.asarray(
+        tm.out_loc)
+    jy = np.asarray(tm.out_scale)[:, None] * jg / np.asarray(tm.in_scale)[None, :]
+    jdx = np.asarray(jax.vmap(jax.jacfwd(dec, 0))(x, y))
+    jdy = np.asarray(jax.vmap(jax.jacfwd(dec, 1))(x, y))
+    np.testing.assert_allclose(jac, jdx + jdy @ jy @ jf, rtol=1e-9, atol=1e-9)
+    # ...and the predicted velocity is the decoded regression.
+    np.testing.assert_allclose(tm.predict(x, e), jax.vmap(dec)(x, y), rtol=1e-12)
+
+
+def test_fused_gmr_kernel_equals_mixture(tiny):
+    z = np.random.default_rng(0).normal(size=(20, 2)).astype(np.float32)
+    v_ref, j_ref = mixture.regress_with_jacobian(tiny.gmr, z)
+    v, j = jax.vmap(lambda z: T._gmr_value_jac(tiny.gmr, z))(jnp.asarray(z))
+    np.testing.assert_allclose(v, v_ref, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(j, j_ref, rtol=1e-4, atol=1e-4)
+
+
+# ---- jit, vmap, dtypes ----------------------------------------------------------------------
+
+
+def test_jit_vmap_and_broadcasting_agree(shipped):
+    x, e = domain_points(7, seed=7)
+    v_eager, j_eager = shipped.predict_and_jacobian(x, e)
+    v_jit, j_jit = jax.jit(lambda tm, x, e: tm.predict_and_jacobian(x, e))(shipped, x, e)
+    v_vmap = jax.vmap(shipped.predict)(x, e)
+    j_vmap = jax.vmap(shipped.jacobian)(x, e)
+    np.testing.assert_allclose(v_jit, v_eager, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(j_jit, j_eager, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(v_vmap, v_eager, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(j_vmap, j_eager, rtol=1e-5, atol=1e-5)
+    # eta broadcasts; a single point gives shape (3,) and (3, 3).
+    assert shipped.predict(x.reshape(7, 1, 3), e[:3]).shape == (7, 3, 3)
+    assert shipped.jacobian(x[0], e[0]).shape == (3, 3)
+    np.testing.assert_allclose(shipped.predict(x[2], e[2]), v_eager[2], rtol=1e-6)
+
+
+def test_dtypes_and_no_recompile(shipped, x64):
+    x, e = domain_points(4, seed=8)
+    assert shipped.predict(x, e).dtype == jnp.float32 or shipped.dtype == jnp.float64
+    tm64 = shipped.astype(jnp.float64)
+    assert tm64.predict(x.astype(np.float64), e.astype(np.float64)).dtype == jnp.float64
+    tm32 = shipped.astype(jnp.float32)
+    f = jax.jit(lambda x, e: tm32.predict_and_jacobian(x, e))
+    assert f(x, e)[1].dtype == jnp.float32
+    f(x + 0.01, e)
+    assert f._cache_size() == 1
+
+
+# ---- refine ---------------------------------------------------------------------------------
+
+
+def test_refine_lands_within_1mm(shipped, solved):
+    x, e, v = solved["x_test"][:63], solved["e_test"][:63], solved["v_test"][:63]
+    v0 = np.asarray(shipped.predict(x, e))
+    # Perturbed starts (3 % speed, some direction error) so that the test can fail, and one
+    # high target (elevation 72 deg) from a start too slow to reach its plane at all.
+    rng = np.random.default_rng(9)
+    v_bad = v0 * (1 + 0.03 * rng.uniform(-1, 1, (len(x), 1))) + 0.02 * rng.normal(size=v0.shape)
+    x_hi, e_hi, v_hi = solved["x_hi"], solved["e_hi"], 0.8 * solved["v_hi"]
+    xs = np.concatenate([x[:32], x[32:], x_hi])
+    es = np.concatenate([e[:32], e[32:], e_hi])
+    starts = np.concatenate([v0[:32], v_bad[32:], v_hi])
+    _, d_start = T.landing_errors(xs, es, starts)
+    assert np.median(d_start[32:]) > 5e-3 and not np.isfinite(d_start[-1])
+    res = jax.jit(T.refine, static_argnames=("iterations",))(xs, es, starts, iterations=4)
+    lnd = projectile.landing(np.zeros(3, np.float32), res.velocity, es, xs[:, 2])
+    d = np.linalg.norm(np.asarray(lnd.position) - xs, axis=-1)
+    assert bool(np.all(res.converged))
+    assert np.all(d <= 1e-3)
+    np.testing.assert_allclose(res.landing_error, d, atol=1e-6)
+    # The correction is small: the refined predictions stay near the exact solutions.
+    assert np.max(np.linalg.norm(np.asarray(res.velocity[:32]) - v[:32], axis=-1)) < 0.05
+
+
+# ---- domain and errors ----------------------------------------------------------------------
+
+
+def test_in_domain_flags(shipped):
+    e_hi = shipped.eta_range[1]
+    pts = np.array([[1.0, 0.1, 0.2],     # inside
+                    [-1.0, 0.0, 0.0],    # behind: outside the cone
+                    [0.01, 0.0, 0.0],    # too close
+                    [3.0, 0.0, 0.0],     # too far
+                    [0.3, 0.0, 1.5],     # too steep (elevation 79 deg)
+                    [np.nan, 0.0, 0.0]], np.float32)
+    eta = np.array([0.1, 0.1, 0.1, 0.1, 0.1, 0.1], np.float32)
+    expect = [True, False, False, False, False, False]
+    np.testing.assert_array_equal(shipped.in_domain(pts, eta), expect)
+    v, ok = jax.jit(shipped.query)(pts, eta)
+    np.testing.assert_array_equal(ok, expect)
+    assert np.all(np.isfinite(v[:5])) and np.all(np.isnan(v[5]))
+    _, ok = shipped.query(pts[:1], np.array([e_hi + 0.05], np.float32))
+    assert not bool(ok[0])
+    _, ok = shipped.query(pts[:1], np.array([-0.01], np.float32))
+    assert not bool(ok[0])
+    _, ok = shipped.query(pts[:1], np.array([np.inf], np.float32))
+    assert not bool(ok[0])
+
+
+def test_eager_errors_name_the_argument(shipped):
+    good = np.array([1.0, 0.1, 0.2], np.float32)
+    with pytest.raises(ValueError, match="eta"):
+        shipped.predict(good, shipped.eta_range[1] + 0.1)
+    with pytest.raises(ValueError, match="eta"):
+        shipped.jacobian(good, -0.05)
+    with pytest.raises(ValueError, match="relative_landing.*outside the trained domain"):
+        shipped.predict(np.array([-1.0, 0.0, 0.0]), 0.1)
+    with pytest.raises(ValueError, match="relative_landing.*outside the trained domain"):
+        shipped.predict_and_jacobian(np.array([[1.0, 0, 0], [0.01, 0, 0]]), 0.1)
+    with pytest.raises(ValueError, match="relative_landing.*non-finite"):
+        shipped.predict(np.array([np.nan, 0.0, 0.0]), 0.1)
+    with pytest.raises(ValueError, match="eta.*non-finite"):
+        shipped.predict(good, np.nan)
+    with pytest.raises(ValueError, match="relative_landing.*shape"):
+        shipped.predict(np.ones(2), 0.1)
+    # Inside jit nothing raises: values come back, flags via query.
+    v = jax.jit(shipped.predict)(np.array([-1.0, 0.0, 0.0]), 0.1)
+    assert v.shape == (3,)
+
+
+# ---- files ----------------------------------------------------------------------------------
+
+
+def test_save_load_round_trip(tiny, tmp_path):
+    path = tiny.save(tmp_path / "map")
+    assert path.name == "map.npz"
+    back = T.ThrowingMap.load(path)
+    x, e = domain_points(9, seed=10)
+    np.testing.assert_allclose(back.predict(x, e), tiny.predict(x, e), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(back.jacobian(x, e), tiny.jacobian(x, e), rtol=1e-4, atol=1e-4)
+    assert back.info == tiny.info == {"note": "tiny test model"}
+    assert (back.eta_range, back.reach_range, back.cone_half_angle, back.parameterisation) == (
+        tiny.eta_range, tiny.reach_range, tiny.cone_half_angle, tiny.parameterisation)
+    assert back.n_components == 8
+
+
+def test_missing_and_corrupt_files(tiny, tmp_path):
+    missing = tmp_path / "nope.npz"
+    with pytest.raises(FileNotFoundError, match="nope.npz"):
+        T.ThrowingMap.load(missing)
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"this is not a zip file")
+    with pytest.raises(ValueError, match="junk.npz.*not a readable"):
+        T.ThrowingMap.load(junk)
+    good = tiny.save(tmp_path / "good.npz")
+    with np.load(good) as f:
+        arrays = {k: f[k] for k in f.files}
+    cases = {
+        "no_meta": ({k: v for k, v in arrays.items() if k != "meta"}, "missing key.*meta"),
+        "no_cov": ({k: v for k, v in arrays.items() if k != "covariances"}, "covariances"),
+        "bad_json": ({**arrays, "meta": np.asarray("{not json")}, "bad meta"),
+        "bad_format": ({**arrays, "meta": np.asarray(json.dumps({"format": "x"}))}, "format"),
+        "nan_mean": ({**arrays, "means": arrays["means"] * np.nan}, "non-finite"),
+        "bad_scale": ({**arrays, "in_scale": arrays["in_scale"][:1]}, "in_scale"),
+    }
+    for name, (content, pattern) in cases.items():
+        p = tmp_path / f"{name}.npz"
+        np.savez(p, **content)
+        with pytest.raises(ValueError, match=f"{name}.npz"):
+            T.ThrowingMap.load(p)
+        with pytest.raises(ValueError, match=pattern):
+            T.ThrowingMap.load(p)
+
+
+def test_gmm_rebuilt_from_the_regression(tiny):
+    again = T.ThrowingMap.from_gmm(tiny.gmm(), tiny.parameterisation,
+                                   (tiny.in_loc, tiny.in_scale, tiny.out_loc, tiny.out_scale),
+                                   eta_range=tiny.eta_range, reach_range=tiny.reach_range,
+                                   cone_half_angle=tiny.cone_half_angle)
+    x, e = domain_points(5, seed=13)
+    np.testing.assert_allclose(again.predict(x, e), tiny.predict(x, e), rtol=1e-4, atol=1e-4)
+
+
+# ---- training ------------------------------------------------------------------------------
+
+
+def test_tiny_training_all_parameterisations(solved, tiny):
+    x, e, v = solved["x_test"], solved["e_test"], solved["v_test"]
+    m = T.evaluate(tiny, x, e, v)
+    assert m["velocity_rmse"] < 0.1 and m["landing_within_0.10"] > 0.9
+    assert m["n"] == 200 and set(m) >= {"landing_error_p99", "landing_unreached"}
+    for p in ("planar", "cartesian"):
+        tm, res = T.train(solved["x_tr"], solved["e_tr"], solved["v_tr"], jax.random.key(0),
+                          parameterisation=p, n_components=8)
+        assert tm.parameterisation == p and res.n_components == (8,)
+        assert tm.reach_range[0] >= 0.05 and tm.eta_range == pytest.approx((0.0, 0.3))  # data
+        # Trained on 3 values of eta, the (r, z, eta) and (x, y, z, eta) inputs do not
+        # interpolate in eta; (alpha, eta rho) does (eta rho is continuous in the data).
+        other = T.metrics(T.predict_chunked(tm, x, e), v)["velocity_rmse"]
+        assert m["velocity_rmse"] < 0.2 * other
+    with pytest.raises(ValueError, match="parameterisation"):
+        T.train(x, e, v, jax.random.key(0), parameterisation="polar")
