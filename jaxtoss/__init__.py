@@ -8,16 +8,20 @@ before it:
 ``projectile``    free flight under quadratic drag (Eq. 6-8): landing point, flight time
 ``shooting``      minimum-speed release velocities (Sec. 4.1.2, Eq. 12-13), batched
 ``mixture``       GMM by EM and Gaussian mixture regression (Eq. 9, 43-51)
+``throwing_map``  the inverse throwing map: GMR of minimum release velocities (Eq. 9, 43-51)
 ``robot``         the iiwa 7 / iiwa 14 dual arm: kinematics and grasp constraints (Eq. 3-5)
+``qp``            small dense QPs: pure-JAX interior point and Clarabel backends
+``release``       the feasible release state: bi-level kinematic SQP (Algorithm 1, Eq. 14-29)
 ================  ==========================================================================
 
 The shipped files (``assets/``, ``configs/``) are installed as ``jaxtoss.assets`` and
 ``jaxtoss.configs``; in a checkout ``jaxtoss/assets`` and ``jaxtoss/configs`` link to them.
 """
 
-from jaxtoss import mixture, projectile, robot, shooting
+from jaxtoss import mixture, projectile, qp, release, robot, shooting, throwing_map
 from jaxtoss.mixture import GMM
 from jaxtoss.projectile import FitResult, Landing, Trajectory, eta_of, fit_eta, landing, trajectory
+from jaxtoss.release import ReleaseConfig, ReleaseState, solve_release, solve_release_batch
 from jaxtoss.robot import Arm, DualArm
 from jaxtoss.shooting import (
     ShootingResult,
@@ -25,6 +29,7 @@ from jaxtoss.shooting import (
     min_speed_release,
     two_stage_release,
 )
+from jaxtoss.throwing_map import ThrowingMap, refine
 
 __version__ = "0.1.0"
 
@@ -34,7 +39,10 @@ __all__ = [
     "projectile",
     "shooting",
     "mixture",
+    "throwing_map",
     "robot",
+    "qp",
+    "release",
     # free flight
     "Landing",
     "Trajectory",
@@ -48,8 +56,14 @@ __all__ = [
     "ballistic_min_speed",
     "min_speed_release",
     "two_stage_release",
-    # mixture, robot
+    # mixture, throwing map, robot, release state
     "GMM",
+    "ThrowingMap",
+    "refine",
     "Arm",
     "DualArm",
+    "ReleaseConfig",
+    "ReleaseState",
+    "solve_release",
+    "solve_release_batch",
 ]

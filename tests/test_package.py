@@ -13,7 +13,8 @@ from jaxtoss import resources
 
 
 @pytest.mark.parametrize("module", [jaxtoss, jaxtoss.projectile, jaxtoss.shooting,
-                                    jaxtoss.mixture, jaxtoss.robot])
+                                    jaxtoss.mixture, jaxtoss.throwing_map, jaxtoss.robot,
+                                    jaxtoss.qp, jaxtoss.release])
 def test_all_names_exist(module):
     assert module.__all__
     for name in module.__all__:
@@ -55,7 +56,7 @@ def test_submodules_import_only_earlier_stages():
     import ast
     import pathlib
 
-    order = ["projectile", "shooting", "mixture", "robot"]
+    order = ["projectile", "shooting", "mixture", "throwing_map", "robot", "qp", "release"]
     for i, name in enumerate(order):
         mod = importlib.import_module(f"jaxtoss.{name}")
         root = pathlib.Path(mod.__file__)

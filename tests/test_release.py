@@ -1,0 +1,72 @@
+"""Feasible release state (Algorithm 1): independent checks of what the SQP returns."""
+
+import jax
+import numpy as np
+import pytest
+
+from jaxtoss import projectile
+from jaxtoss import release as R
+from jaxtoss.robot import DualArm, box_grasp_poses
+
+ROBOT = DualArm.default()
+ETA = 0.0224  # the paper's box
+
+
+def check_state(out, target):
+    """Limits, grasp, kinematics and the landing, recomputed from q and dq alone."""
+    q, dq = np.asarray(out.q, float), np.asarray(out.dq, float)
+    assert np.all(q >= ROBOT.q_min - 1e-5) and np.all(q <= ROBOT.q_max + 1e-5)
+    assert np.all(np.abs(dq) <= ROBOT.dq_max * (1 + 1e-4) + 1e-5)
+    with jax.enable_x64(True):
+        jc = np.asarray(ROBOT.contact_jacobian(q))
+        jo = np.asarray(ROBOT.object_jacobian(q))
+        _, p = ROBOT.object_pose(q)
+    assert np.max(np.abs(jc @ dq)) < 2e-3  # the pads move as one rigid body
+    np.testing.assert_allclose(out.position, p, atol=1e-4)
+    np.testing.assert_allclose(out.velocity, jo[:3] @ dq, atol=2e-3)
+    land = projectile.landing(np.asarray(p), jo[:3] @ dq, ETA, target[2])
+    assert bool(land.reached)
+    return float(np.linalg.norm(np.asarray(land.position) - target))
+
+
+def test_default_start_holds_the_box():
+    q = R.default_start()
+    rot, pos = ROBOT.tool_poses(q)
+    r_des, p_des = box_grasp_poses(np.eye(3), np.array([0.45, 0.0, 0.35]), np.full(3, 0.26))
+    np.testing.assert_allclose(pos, p_des, atol=1e-4)
+    np.testing.assert_allclose(rot, r_des, atol=1e-3)
+
+
+def test_clarabel_backend_finds_a_feasible_release():
+    target = np.array([0.8, -0.1, 0.25])
+    out = R.solve_release(target, ETA, backend="clarabel")
+    assert bool(out.feasible), R.status_message(out.status)
+    assert int(out.status) == R.ReleaseStatus.FEASIBLE
+    err = check_state(out, target)
+    assert err <= 0.05 and abs(err - float(out.landing_error)) < 1e-3
+
+
+def test_jax_backend_batch_and_statuses():
+    targets = np.array([[0.8, -0.1, 0.25], [0.72, 0.31, 0.25], [3.5, 0.0, 0.25],
+                        [np.nan, 0.0, 0.25]])
+    out = R.solve_release_batch(targets, ETA, backend="jax")
+    assert out.q.shape == (4, 14)
+    np.testing.assert_array_equal(out.feasible, [True, True, False, False])
+    for i in (0, 1):
+        assert check_state(jax.tree.map(lambda a: a[i], out), targets[i]) <= 0.05
+    assert int(out.status[2]) in (R.ReleaseStatus.NO_FEASIBLE_VELOCITY,
+                                  R.ReleaseStatus.NOT_CONVERGED, R.ReleaseStatus.OUT_OF_DOMAIN)
+    assert int(out.status[3]) == R.ReleaseStatus.INVALID_INPUT
+    # eta outside the throwing map's trained range: a status, not an exception.
+    bad = R.solve_release_batch(targets[:1], 5.0, backend="jax")
+    assert int(bad.status[0]) == R.ReleaseStatus.ETA_OUT_OF_RANGE and not bool(bad.feasible[0])
+
+
+def test_bad_arguments_raise():
+    with pytest.raises(ValueError, match="landing_position"):
+        R.solve_release(np.zeros(2), ETA)
+    with pytest.raises(ValueError, match="backend"):
+        R.solve_release(np.zeros(3), ETA, backend="qpoases")
+    with pytest.raises(ValueError, match="q0"):
+        R.solve_release(np.ones(3), ETA, q0=np.zeros(7))
+    assert "joint limits" in R.status_message(R.ReleaseStatus.JOINT_LIMITS)
