@@ -127,6 +127,17 @@ def _ballistic(r, z):
     return speed, theta
 
 
+def _planar_problem(x, eta):
+    """One problem's planar data with finite stand-ins where it is invalid.
+
+    Returns:
+      ``(r, z, phi, eta, ok)``; ``ok`` False for non-finite input, eta < 0 or r = 0.
+    """
+    r, z, phi = planar_coordinates(x)
+    ok = jnp.all(jnp.isfinite(x)) & jnp.isfinite(eta) & (eta >= 0) & (r > _MIN_RADIUS)
+    return (jnp.where(ok, r, 1.0), jnp.where(ok, z, 0.0), phi, jnp.where(ok, eta, 0.0), ok)
+
+
 def _prepare(relative_landing, eta):
     check_array("relative_landing", relative_landing, last_dims=(3,))
     check_array("eta", eta)
@@ -236,11 +247,7 @@ def min_speed_release(relative_landing, eta, *, max_speed=DEFAULT_MAX_SPEED, ite
 @functools.partial(jax.jit, static_argnames=("iterations", "step", "max_time"))
 def _min_speed_flat(x, eta, *, max_speed, iterations, landing_tol, step, max_time):
     def one(x, eta):
-        r, z, phi = planar_coordinates(x)
-        ok = jnp.all(jnp.isfinite(x)) & jnp.isfinite(eta) & (eta >= 0) & (r > _MIN_RADIUS)
-        r = jnp.where(ok, r, 1.0)
-        z = jnp.where(ok, z, 0.0)
-        eta_s = jnp.where(ok, eta, 0.0)
+        r, z, phi, eta_s, ok = _planar_problem(x, eta)
         speed, theta, ok_n, it = _newton_envelope(r, z, eta_s, iterations, max_speed, step,
                                                   max_time)
         ok, t, err = _verify(r, z, speed, theta, eta_s, ok & ok_n, landing_tol, max_speed, step,
@@ -347,11 +354,7 @@ def _two_stage_flat(x, eta, *, kappa, angle_grid, golden_iterations, speed_itera
     golden = (math.sqrt(5.0) - 1.0) / 2.0
 
     def one(x, eta):
-        r, z, phi = planar_coordinates(x)
-        ok = jnp.all(jnp.isfinite(x)) & jnp.isfinite(eta) & (eta >= 0) & (r > _MIN_RADIUS)
-        r = jnp.where(ok, r, 1.0)
-        z = jnp.where(ok, z, 0.0)
-        eta = jnp.where(ok, eta, 0.0)
+        r, z, phi, eta, ok = _planar_problem(x, eta)
         v0, _ = _ballistic(r, z)
 
         def reach(v, theta):  # horizontal reach in the target plane; 0 if never reached
