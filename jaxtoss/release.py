@@ -118,13 +118,15 @@ class ReleaseConfig(NamedTuple):
       stop_at_first_feasible: the paper's rule; False runs on to the plateau and returns the
         slowest feasible release seen.
       refine_iterations: Newton steps through the rollout on the final release (0: off).
-      qp: ``jaxtoss.qp.QPSettings`` of both levels.
+      qp: ``jaxtoss.qp.QPSettings`` of both levels. An approximate QP step is enough inside
+        the SQP (the next iteration corrects it, and the returned state's limits, grasp and
+        landing are verified independently), hence the loose ``reduced_tol_factor``.
     """
 
-    dt: float = 0.05
-    max_iterations: int = 150
-    plateau_iterations: int = 10
-    plateau_tol: float = 1e-4
+    dt: float = 0.1
+    max_iterations: int = 60
+    plateau_iterations: int = 5
+    plateau_tol: float = 1e-2
     landing_tol: float = 0.05
     grasp_tol: float = 1e-3
     gamma: float = 0.8
@@ -139,7 +141,7 @@ class ReleaseConfig(NamedTuple):
     pinv_damping: float = 1e-2
     stop_at_first_feasible: bool = True
     refine_iterations: int = 2
-    qp: qp.QPSettings = qp.QPSettings()
+    qp: qp.QPSettings = qp.QPSettings(max_iter=50, reduced_tol_factor=1e4)
 
 
 class ReleaseState(NamedTuple):
@@ -263,6 +265,7 @@ class _Carry(NamedTuple):
     cost: jax.Array
     plateau: jax.Array
     done: jax.Array
+    qp_failed: jax.Array
     best: tuple  # (q, dq_f, score, found)
 
 
@@ -358,14 +361,15 @@ def _release_kernel(robot, tmap, target, eta, q0, r_des, cfg: ReleaseConfig, bac
             done |= feasible
         q_new = jnp.where(done, q, base + dt**2 * ddq)
         dq_new = jnp.where(done, dq, dq + dt * ddq)
-        return _Carry(q_new, dq_new, c.it + 1, cost, plateau, done, best)
+        return _Carry(q_new, dq_new, c.it + 1, cost, plateau, done,
+                      c.qp_failed | ~sol.converged | ~ok1, best)
 
     def cond(c: _Carry):
         return (~c.done) & (c.it < cfg.max_iterations)
 
     zeros = jnp.zeros(14, dtype)
     init = _Carry(q0, zeros, jnp.zeros((), jnp.int32), jnp.asarray(jnp.inf, dtype),
-                  jnp.zeros((), jnp.int32), jnp.zeros((), bool),
+                  jnp.zeros((), jnp.int32), jnp.zeros((), bool), jnp.zeros((), bool),
                   (q0, zeros, jnp.asarray(jnp.inf, dtype), jnp.zeros((), bool)))
     c = jax.lax.while_loop(cond, body, init)
 
@@ -397,7 +401,7 @@ def _release_kernel(robot, tmap, target, eta, q0, r_des, cfg: ReleaseConfig, bac
     status = jnp.where(
         feasible, s.FEASIBLE,
         jnp.where(~in_domain, s.OUT_OF_DOMAIN,
-                  jnp.where(~ok_last & ~found, s.QP_FAILED,
+                  jnp.where((~ok_last | c.qp_failed) & ~found, s.QP_FAILED,
                             jnp.where(~limits, s.JOINT_LIMITS,
                                       jnp.where(~grasp, s.GRASP_VIOLATED,
                                                 jnp.where(c.plateau >= cfg.plateau_iterations,

@@ -70,3 +70,15 @@ def test_bad_arguments_raise():
     with pytest.raises(ValueError, match="q0"):
         R.solve_release(np.ones(3), ETA, q0=np.zeros(7))
     assert "joint limits" in R.status_message(R.ReleaseStatus.JOINT_LIMITS)
+
+
+def test_config_file_matches_defaults():
+    import yaml
+
+    from jaxtoss.resources import config_dir
+
+    cfg = yaml.safe_load((config_dir() / "release" / "default.yaml").read_text())
+    defaults = R.ReleaseConfig()
+    assert set(cfg) == set(defaults._fields) - {"qp"}
+    for key, value in cfg.items():
+        assert getattr(defaults, key) == value, key

@@ -1,0 +1,20 @@
+# Release-state SQP (jaxtoss.release.ReleaseConfig; Algorithm 1). The QP settings of both levels
+# are the "qp" group (configs/qp/default.yaml).
+dt: 0.1                      # s, step length of Eq. 19
+max_iterations: 60
+plateau_iterations: 5        # stop after this many iterations of negligible cost change
+plateau_tol: 0.01            # relative cost change counted as negligible
+landing_tol: 0.05            # m, accepted landing error under the exact free-flight model
+grasp_tol: 0.001             # largest accepted |J_c dq|_inf
+gamma: 0.8                   # feasibility vs minimum-velocity task (Eq. 29)
+kp: 4.0                      # Eq. 29 gains
+kd: 4.0
+kp_orientation: 10.0
+kd_orientation: 5.0
+w_position: 1.0              # bottom-level task weights (Eq. 22, 28)
+w_orientation: 0.5
+w_angular: 1.0               # top-level weight on the object's angular velocity
+damping: 0.0001
+pinv_damping: 0.01
+stop_at_first_feasible: true # the paper's rule
+refine_iterations: 2         # Newton steps through the rollout on the final release
