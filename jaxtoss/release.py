@@ -293,9 +293,8 @@ def _release_kernel(robot, tmap, target, eta, q0, r_des, cfg: ReleaseConfig, bac
     def model(q):
         return dual_grasp_kinematics(robot, q)
 
-    def evaluate(q, dq_f, v_f):
-        """Exact landing error, limit and grasp checks of a candidate release."""
-        gk = model(q)
+    def evaluate(gk, q, dq_f, v_f):
+        """Exact landing error, limit and grasp checks of a candidate release at ``q``."""
         land = projectile.landing(gk.object_position, v_f, eta, target[2])
         err = jnp.where(land.reached, jnp.linalg.norm(land.position - target), jnp.inf)
         limits = jnp.all(q >= q_min - 1e-6) & jnp.all(q <= q_max + 1e-6)
@@ -345,7 +344,7 @@ def _release_kernel(robot, tmap, target, eta, q0, r_des, cfg: ReleaseConfig, bac
         sol = qp.solve(prob, backend=backend, settings=cfg.qp)
         ddq = jnp.where(sol.converged, sol.x, 0.0)
         # The candidate release of this iterate and the stopping rules.
-        err, limits, grasp = evaluate(q, dq_f, xdot_f)
+        err, limits, grasp = evaluate(gk, q, dq_f, xdot_f)
         feasible = ok1 & limits & grasp & (err <= cfg.landing_tol)
         speed = jnp.linalg.norm(xdot_f)
         best_q, best_dq, best_score, found = c.best
@@ -382,14 +381,14 @@ def _release_kernel(robot, tmap, target, eta, q0, r_des, cfg: ReleaseConfig, bac
     dq_f = jnp.where(found, best_dq, dq_last)
     gk = model(q)
     v_f = gk.jac_o[:3] @ dq_f
-    err, limits, grasp = evaluate(q, dq_f, v_f)
+    err, limits, grasp = evaluate(gk, q, dq_f, v_f)
 
     if cfg.refine_iterations:
         # Beyond the paper: Newton on the exact landing error, then back onto the feasible set.
         ref = throwing_map.refine(target - gk.object_position, eta, v_f,
                                   iterations=cfg.refine_iterations)
         dq_r, v_r, ok_r = _top_level(gk, ref.velocity, cfg, dq_max, backend)
-        err_r, limits_r, grasp_r = evaluate(q, dq_r, v_r)
+        err_r, limits_r, grasp_r = evaluate(gk, q, dq_r, v_r)
         take = ok_r & jnp.all(jnp.isfinite(ref.velocity)) & limits_r & grasp_r & (err_r < err)
         dq_f = jnp.where(take, dq_r, dq_f)
         v_f = jnp.where(take, v_r, v_f)
