@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _timing import timed
 
 
 def make_qps(count, n=14, m=12, rank=6, seed=0):
@@ -33,18 +33,6 @@ def make_qps(count, n=14, m=12, rank=6, seed=0):
     z = np.zeros((count, 0, n))
     e = np.zeros((count, 0))
     return Q.QP(P, q, A, b, lo, hi, z, e, e)
-
-
-def timed(f, *args, repeats):
-    t = time.perf_counter()
-    jax.block_until_ready(f(*args))
-    compile_s = time.perf_counter() - t
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(f(*args))
-        ts.append(time.perf_counter() - t)
-    return compile_s, float(np.median(ts))
 
 
 def main(argv=None):

@@ -27,6 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
 
+from _timing import timed  # noqa: E402
 from jaxtoss import projectile, shooting  # noqa: E402
 
 # fp32 non-tensor-core peak (TFLOP/s) by device kind, from the vendors' datasheets.
@@ -35,23 +36,8 @@ FP32_PEAK = {"H100": 67.0, "H200": 67.0}
 
 def domain(n, seed):
     rng = np.random.default_rng(seed)
-    reach = rng.uniform(0.05, 2.5, n)
-    a = np.arccos(rng.uniform(np.cos(5 * np.pi / 12), 1.0, n))
-    b = rng.uniform(0, 2 * np.pi, n)
-    d = np.stack([np.cos(a), np.sin(a) * np.cos(b), np.sin(a) * np.sin(b)], -1)
-    return (reach[:, None] * d).astype(np.float32), rng.uniform(0, 0.3, n).astype(np.float32)
-
-
-def timed(fn, *args, repeat=3):
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    first = time.perf_counter() - t0
-    runs = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        runs.append(time.perf_counter() - t0)
-    return first, float(np.median(runs))
+    x = shooting.sample_sector(n, (0.05, 2.5), 5 * np.pi / 12, seed=rng)
+    return x.astype(np.float32), rng.uniform(0, 0.3, n).astype(np.float32)
 
 
 def flops_per_solution(mean_iterations, step=projectile.DEFAULT_STEP,
@@ -101,13 +87,13 @@ def main():
     rows.append(("scipy solve_ivp+brentq, one at a time", 1, None, t_scipy, 1.0 / t_scipy))
 
     one = jax.jit(lambda x, e: shooting.min_speed_release(x, e))
-    c1, r1 = timed(one, x[:1], eta[:1], repeat=5)
+    c1, r1 = timed(one, x[:1], eta[:1], repeats=5)
     rows.append(("jaxtoss min_speed_release, single", 1, c1, r1, 1.0 / r1))
-    first, run = timed(one, x, eta)
+    first, run = timed(one, x, eta, repeats=3)
     res = one(x, eta)
     rows.append((f"jaxtoss min_speed_release, batch", args.batch, first, run, args.batch / run))
     two = jax.jit(lambda x, e: shooting.two_stage_release(x, e))
-    f2, r2 = timed(two, x, eta, repeat=1)
+    f2, r2 = timed(two, x, eta, repeats=1)
     base = two(x, eta)
     rows.append(("paper two-stage (batched)", args.batch, f2, r2, args.batch / r2))
 

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import platform
 import statistics
 import time
@@ -27,6 +26,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _timing import timed
 
 
 def _parse():
@@ -41,13 +41,11 @@ def _parse():
 
 
 def _points(tm, n, seed=0, dtype=np.float32):
+    from jaxtoss.shooting import sample_sector
+
     rng = np.random.default_rng(seed)
-    lo, hi = tm.reach_range
-    reach = rng.uniform(lo, hi, n)
-    a = np.arccos(rng.uniform(math.cos(tm.cone_half_angle), 1.0, n))
-    b = rng.uniform(0, 2 * np.pi, n)
-    d = np.stack([np.cos(a), np.sin(a) * np.cos(b), np.sin(a) * np.sin(b)], -1)
-    return (reach[:, None] * d).astype(dtype), rng.uniform(*tm.eta_range, n).astype(dtype)
+    x = sample_sector(n, tm.reach_range, tm.cone_half_angle, seed=rng)
+    return x.astype(dtype), rng.uniform(*tm.eta_range, n).astype(dtype)
 
 
 def _single(fn, args, calls, repeats):
@@ -65,15 +63,7 @@ def _single(fn, args, calls, repeats):
 
 
 def _batched(fn, args, n, repeats):
-    t = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    compile_s = time.perf_counter() - t
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t)
-    med = statistics.median(times)
+    compile_s, med = timed(fn, *args, repeats=repeats)
     return {"batch": n, "compile_s": compile_s, "median_s": med, "queries_per_s": n / med}
 
 

@@ -190,12 +190,7 @@ def offgrid_metrics(tm, n, seed):
     from jaxtoss import throwing_map as tmap
 
     rng = np.random.default_rng(seed)
-    lo, hi = tm.reach_range
-    reach = rng.uniform(lo, hi, n)
-    a = np.arccos(rng.uniform(np.cos(tm.cone_half_angle), 1.0, n))
-    b = rng.uniform(0.0, 2.0 * np.pi, n)
-    d = np.stack([np.cos(a), np.sin(a) * np.cos(b), np.sin(a) * np.sin(b)], -1)
-    x = (reach[:, None] * d).astype(np.float32)
+    x = shooting.sample_sector(n, tm.reach_range, tm.cone_half_angle, seed=rng).astype(np.float32)
     eta = rng.uniform(*tm.eta_range, n).astype(np.float32)
     sol = shooting.min_speed_release(x, eta)
     ok = np.asarray(sol.converged)

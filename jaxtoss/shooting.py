@@ -398,7 +398,8 @@ def sample_sector(n, reach, half_angle, *, radial="uniform", seed=0):
       half_angle: cone half-angle about +x (rad); directions are uniform on the spherical cap.
       radial: ``"uniform"`` in reach (even coverage of short tosses) or ``"volume"`` (uniform
         in the sector's volume).
-      seed: numpy random seed.
+      seed: numpy random seed, or a ``numpy.random.Generator`` to draw from (then the
+        caller's stream continues after these draws).
 
     Returns:
       (n, 3) float64 numpy array.
