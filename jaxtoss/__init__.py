@@ -12,13 +12,24 @@ before it:
 ``robot``         the iiwa 7 / iiwa 14 dual arm: kinematics and grasp constraints (Eq. 3-5)
 ``qp``            small dense QPs: pure-JAX interior point and Clarabel backends
 ``release``       the feasible release state: bi-level kinematic SQP (Algorithm 1, Eq. 14-29)
+``interception``  intercept on the target's path and the target's state-to-go (Eq. 30, 32-37)
 ================  ==========================================================================
 
 The shipped files (``assets/``, ``configs/``) are installed as ``jaxtoss.assets`` and
 ``jaxtoss.configs``; in a checkout ``jaxtoss/assets`` and ``jaxtoss/configs`` link to them.
 """
 
-from jaxtoss import mixture, projectile, qp, release, robot, shooting, throwing_map
+from jaxtoss import interception, mixture, projectile, qp, release, robot, shooting, throwing_map
+from jaxtoss.interception import (
+    Intercept,
+    InterceptStatus,
+    RobotMotion,
+    StateToGo,
+    linear_ds_motion,
+    predict_target,
+    select_intercept,
+    state_to_go,
+)
 from jaxtoss.mixture import GMM
 from jaxtoss.projectile import FitResult, Landing, Trajectory, eta_of, fit_eta, landing, trajectory
 from jaxtoss.release import ReleaseConfig, ReleaseState, solve_release, solve_release_batch
@@ -43,6 +54,7 @@ __all__ = [
     "robot",
     "qp",
     "release",
+    "interception",
     # free flight
     "Landing",
     "Trajectory",
@@ -66,4 +78,13 @@ __all__ = [
     "ReleaseState",
     "solve_release",
     "solve_release_batch",
+    # interception
+    "Intercept",
+    "InterceptStatus",
+    "StateToGo",
+    "RobotMotion",
+    "predict_target",
+    "select_intercept",
+    "state_to_go",
+    "linear_ds_motion",
 ]

@@ -1,0 +1,516 @@
+"""Interception: where to meet the moving target, and when to start (Sec. 5 end, Sec. 6.2).
+
+Problem P1 of Bombile & Billard. The target (a tray on the conveyor) moves along a rectilinear
+path; from estimates of its position ``p`` and velocity ``v`` its future positions are
+predicted at constant velocity, ``x^t(t) = p + t v`` (``predict_target``), and its average
+speed ``v_bar^t`` is estimated from a window of velocity measurements (``average_speed``,
+Sec. 6.2 item 1).
+
+``select_intercept`` (end of Sec. 5): the intercept ``x_I^*`` is the point of the predicted path,
+within ``[min_time, horizon]``, of highest tossable likelihood ``P(x | M_toss)`` (Eq. 30); it is
+tossable when that likelihood reaches the workspace threshold ``delta_toss``. The path is
+sampled on ``n_samples`` times; the best sample is refined by golden-section search on the
+bracket of its two neighbours, then polished by Newton steps on the score's time derivative
+(jax autodiff), so the answer does not depend on the sampling grid (for a likelihood unimodal
+within one grid step around the best sample). Golden section alone stalls at about
+``sqrt(eps)`` (comparisons of likelihoods near a maximum: ~1e-4 m along the path in float32);
+the Newton steps bring it to the rounding level (tests: 2e-6 s in float32, 1e-12 s in
+float64). The paper describes the target by a set of points; pass their offsets from the
+target centre as ``offsets`` and the score is their mean likelihood.
+
+``state_to_go`` (Eq. 32-37): the interception happens at ``t_* = t_r + dt_ff`` (Eq. 33), the
+robot taking ``L_r / v_bar^r`` from its start ``t_0`` to the release (Eq. 34-35). The target's
+state-to-go, its position when the robot must start, lies a distance
+``L_t = v_bar^t (L_r / v_bar^r + dt_ff)`` (Eq. 37) back along its path from ``x_I^*`` (Eq. 36).
+
+``linear_ds_motion`` estimates ``L_r`` and ``v_bar^r`` (Sec. 6.2 items 2-3) by forward
+integration (RK4) of a stable *linear* DS ``xdot = -K (x - x_r)`` from the current position to
+the release position, with an optional speed saturation ``|xdot| <= v_max``. This is the
+approximation the paper describes for the estimate; the dual-arm modulated DS of Eq. 31 (reach,
+grab and toss) is a later stage (motion). Without saturation the path is the straight segment,
+of length ``|x_0 - x_r| - tol`` up to the stopping distance ``tol``, covered in
+``ln(|x_0 - x_r| / tol) / K`` seconds.
+
+Everything is jit-able; bad input yields a status (``InterceptStatus``), never an exception
+inside jit and never a NaN. Eager calls check shapes (``ValueError`` naming the argument);
+non-finite values become ``INVALID_INPUT`` in both modes. One target per call: batch with
+``jax.vmap``. The ``workspace`` is any object with ``.likelihood(x (..., 3)) -> (...)`` and
+``.threshold`` (``jaxtoss.workspace.TossableWorkspace`` or a stand-in); under ``jax.jit`` it
+must be a pytree or be closed over.
+
+References:
+  M. Bombile, A. Billard, "Bimanual dynamic grabbing and tossing of objects onto a moving
+  target", Sec. 5 (Eq. 30 and the choice of the interception point), Sec. 6.2, Eq. 32-37.
+"""
+
+from __future__ import annotations
+
+import enum
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxtoss._checks import check_array
+
+__all__ = [
+    "InterceptStatus",
+    "Intercept",
+    "StateToGo",
+    "RobotMotion",
+    "predict_target",
+    "average_speed",
+    "select_intercept",
+    "state_to_go",
+    "linear_ds_motion",
+    "DEFAULT_HORIZON",
+    "DEFAULT_SAMPLES",
+]
+
+DEFAULT_HORIZON = 10.0
+"""Prediction horizon (s): the default tray (y = 2.0 m at 0.3 m/s) crosses y = -1 m within it."""
+
+DEFAULT_SAMPLES = 201
+"""Samples of the predicted path (before the golden-section refinement)."""
+
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+
+
+class InterceptStatus(enum.IntEnum):
+    """Why an interception plan is or is not usable (``Intercept.status``, ``StateToGo.status``)."""
+
+    OK = 0
+    NO_TOSSABLE_POINT = 1  # the path within the horizon never reaches the threshold
+    TARGET_STATIONARY = 2  # speed below ``stationary_speed``: no path to search, no timing
+    MOVING_AWAY = 3  # receding from the robot with no tossable point ahead
+    INVALID_INPUT = 4  # non-finite input, or an empty / negative time window or speed
+    TOO_LATE = 5  # (state_to_go) the robot would have had to start in the past
+
+
+class Intercept(NamedTuple):
+    """The chosen interception point on the target's path.
+
+    Attributes:
+      position: (3,) intercept point ``x_I^*`` (world frame, m); the best point of the path
+        even when not ``tossable``; the current position for a stationary target; zeros for
+        invalid input.
+      time: () time from now at which the target reaches it (s).
+      likelihood: () tossable likelihood there (Eq. 30; the mean over ``offsets`` if given).
+      tossable: () bool, ``likelihood >= workspace.threshold``.
+      status: () int32 ``InterceptStatus``.
+      direction: (3,) unit direction of the target's motion (zeros when stationary).
+      distance: () path length from the current position to the intercept (m).
+    """
+
+    position: jax.Array
+    time: jax.Array
+    likelihood: jax.Array
+    tossable: jax.Array
+    status: jax.Array
+    direction: jax.Array
+    distance: jax.Array
+
+
+class StateToGo(NamedTuple):
+    """When the robot must start so that the object meets the target at ``x_I^*`` (Eq. 33-37).
+
+    Attributes:
+      position: (3,) target's state-to-go ``x^t(t_0)``, Eq. 36 (m).
+      distance: () path length ``L(x_I^*, x^t(t_0))`` the target covers from ``t_0`` to
+        ``t_*``, Eq. 37 (m).
+      robot_duration: () robot motion time ``t_r - t_0 = L_r / v_bar^r``, Eq. 34 (s).
+      interception_duration: () ``t_* - t_0`` = robot motion + flight time, Eq. 33 (s).
+      start_time: () ``t_0`` relative to now (s): when the target, moving at ``v_bar^t``,
+        reaches ``position``; negative means too late.
+      status: () int32 ``InterceptStatus``: the intercept's own status if not OK, else
+        ``INVALID_INPUT`` or ``TOO_LATE`` or ``OK``.
+    """
+
+    position: jax.Array
+    distance: jax.Array
+    robot_duration: jax.Array
+    interception_duration: jax.Array
+    start_time: jax.Array
+    status: jax.Array
+
+
+class RobotMotion(NamedTuple):
+    """Robot path to the release position under the linear DS (Eq. 35, Sec. 6.2 items 2-3).
+
+    Attributes:
+      path_length: () ``L(x^r(t_r), x^r(t_0)) = int |xdot| dt`` (m).
+      duration: () time to come within ``tolerance`` of the release position (s).
+      average_speed: () ``v_bar^r = path_length / duration`` (m/s; 0 when already there).
+      reached: () bool, within ``tolerance`` before ``max_time`` (and finite input).
+    """
+
+    path_length: jax.Array
+    duration: jax.Array
+    average_speed: jax.Array
+    reached: jax.Array
+
+
+def _float(*xs):
+    return jnp.result_type(*(jnp.asarray(x) for x in xs), jnp.float32)
+
+
+# --------------------------------------------------------------------------------------------
+# Target prediction (Sec. 5 end, Sec. 6.2 item 1).
+
+
+def predict_target(position, velocity, times):
+    """Future target positions at constant velocity along its path, ``x^t(t) = p + t v``.
+
+    Args:
+      position: (..., 3) current target position estimate (m).
+      velocity: (..., 3) current target velocity estimate (m/s).
+      times: (T,) times from now (s).
+
+    Returns:
+      (..., T, 3) predicted positions.
+    """
+    check_array("position", position, last_dims=(3,), finite=False)
+    check_array("velocity", velocity, last_dims=(3,), finite=False)
+    check_array("times", times, finite=False)
+    dtype = _float(position, velocity, times)
+    p = jnp.asarray(position, dtype)[..., None, :]
+    v = jnp.asarray(velocity, dtype)[..., None, :]
+    return p + jnp.asarray(times, dtype)[:, None] * v
+
+
+def average_speed(velocities, weights=None):
+    """Average target speed ``v_bar^t`` over a window of velocity measurements (Sec. 6.2).
+
+    Args:
+      velocities: (..., W, 3) velocity measurements of the window (m/s).
+      weights: (..., W) non-negative weights (e.g. an exponential forgetting); uniform if None.
+
+    Returns:
+      (...,) weighted mean of the measured speeds ``|v_i|`` (m/s).
+    """
+    check_array("velocities", velocities, last_dims=(3,), finite=False)
+    dtype = _float(velocities)
+    speeds = jnp.linalg.norm(jnp.asarray(velocities, dtype), axis=-1)
+    if weights is None:
+        return jnp.mean(speeds, axis=-1)
+    check_array("weights", weights, finite=False)
+    w = jnp.asarray(weights, dtype)
+    return jnp.sum(w * speeds, axis=-1) / jnp.sum(w, axis=-1)
+
+
+# --------------------------------------------------------------------------------------------
+# Intercept selection (Sec. 5 end).
+
+
+def select_intercept(workspace, target_position, target_velocity, *, horizon=DEFAULT_HORIZON,
+                     min_time=0.0, n_samples: int = DEFAULT_SAMPLES, refine_iterations: int = 30,
+                     newton_iterations: int = 2, offsets=None, stationary_speed=1e-3,
+                     robot_origin=(0.0, 0.0, 0.0)):
+    """The point of the target's predicted path with the highest tossable likelihood.
+
+    Args:
+      workspace: object with ``.likelihood(x (..., 3)) -> (...)`` and ``.threshold`` (e.g.
+        ``jaxtoss.workspace.TossableWorkspace``).
+      target_position: (3,) current target position estimate (m).
+      target_velocity: (3,) current target velocity estimate (m/s).
+      horizon: () latest intercept time searched (s).
+      min_time: () earliest intercept time searched (s), e.g. a lower bound of robot motion
+        plus flight; ``0 <= min_time < horizon``.
+      n_samples: static number of path samples, >= 3.
+      refine_iterations: static golden-section iterations on the best sample's bracket.
+      newton_iterations: static Newton steps on the score's time derivative after that (jax
+        autodiff through ``workspace.likelihood``, which must then be differentiable; a step
+        is kept only where the score is concave and the step stays in the bracket). With both
+        0 the best sample is returned.
+      offsets: (P, 3) points describing the target relative to its centre (e.g. tray corners);
+        the score of a path point is their mean likelihood. None: the centre alone.
+      stationary_speed: () speeds at or below this count as standing still (m/s).
+      robot_origin: (3,) point the target recedes from when its horizontal distance to it
+        grows (``MOVING_AWAY``); the dual-arm frame origin by default.
+
+    Returns:
+      ``Intercept``. Status: ``INVALID_INPUT`` (non-finite input, bad time window),
+      ``TARGET_STATIONARY`` (position = the current one, tossable says if it is tossable),
+      ``OK`` (a tossable point was found), ``MOVING_AWAY`` (none, and the target recedes from
+      ``robot_origin``), ``NO_TOSSABLE_POINT`` (none, the target not receding).
+
+    Raises:
+      ValueError: (eagerly) wrong shapes, ``n_samples < 3`` or ``refine_iterations < 0``.
+    """
+    check_array("target_position", target_position, last_dims=(3,), finite=False)
+    check_array("target_velocity", target_velocity, last_dims=(3,), finite=False)
+    for name, value in (("target_position", target_position),
+                        ("target_velocity", target_velocity)):
+        if jnp.shape(value) != (3,):
+            raise ValueError(f"{name}: expected shape (3,), got {jnp.shape(value)}; "
+                             "batch with jax.vmap")
+    if offsets is not None:
+        check_array("offsets", offsets, last_dims=(3,), finite=False)
+        if jnp.ndim(offsets) != 2:
+            raise ValueError(f"offsets: expected shape (P, 3), got {jnp.shape(offsets)}")
+    if int(n_samples) < 3:
+        raise ValueError(f"n_samples: expected at least 3, got {n_samples}")
+    for name, value in (("refine_iterations", refine_iterations),
+                        ("newton_iterations", newton_iterations)):
+        if int(value) < 0:
+            raise ValueError(f"{name}: expected >= 0, got {value}")
+    dtype = _float(target_position, target_velocity, horizon)
+    args = [jnp.asarray(a, dtype) for a in (target_position, target_velocity, horizon, min_time,
+                                             stationary_speed, robot_origin)]
+    offsets = jnp.zeros((1, 3), dtype) if offsets is None else jnp.asarray(offsets, dtype)
+    return _intercept_kernel(workspace, *args, offsets, int(n_samples), int(refine_iterations),
+                             int(newton_iterations))
+
+
+def _score(workspace, offsets, x):
+    """(...,) mean likelihood of the target's points at centre positions x (..., 3); finite."""
+    lik = jnp.mean(workspace.likelihood(x[..., None, :] + offsets), axis=-1)
+    return jnp.where(jnp.isfinite(lik), lik, 0.0)
+
+
+def _golden_max(f, lo, hi, iterations):
+    """Maximiser of f on [lo, hi] by golden-section search, one evaluation per iteration."""
+    a = hi - _GOLDEN * (hi - lo)
+    b = lo + _GOLDEN * (hi - lo)
+
+    def step(_, s):
+        lo, hi, a, b, fa, fb = s
+        keep_left = fa >= fb  # the maximum lies in [lo, b]
+        new = jnp.where(keep_left, b - _GOLDEN * (b - lo), a + _GOLDEN * (hi - a))
+        fn = f(new)
+        return (jnp.where(keep_left, lo, a), jnp.where(keep_left, b, hi),
+                jnp.where(keep_left, new, b), jnp.where(keep_left, a, new),
+                jnp.where(keep_left, fn, fb), jnp.where(keep_left, fa, fn))
+
+    lo, hi, a, b, fa, fb = jax.lax.fori_loop(0, iterations, step, (lo, hi, a, b, f(a), f(b)))
+    return jnp.where(fa >= fb, a, b), jnp.maximum(fa, fb)
+
+
+@functools.partial(jax.jit, static_argnums=(8, 9, 10))
+def _intercept_kernel(workspace, p, v, horizon, min_time, stationary_speed, origin, offsets,
+                      n_samples, refine_iterations, newton_iterations):
+    dtype = p.dtype
+    finite = (jnp.all(jnp.isfinite(p)) & jnp.all(jnp.isfinite(v)) & jnp.isfinite(horizon)
+              & jnp.isfinite(min_time) & jnp.all(jnp.isfinite(offsets))
+              & jnp.all(jnp.isfinite(origin)) & jnp.isfinite(stationary_speed))
+    valid = finite & (min_time >= 0) & (horizon > min_time)
+    # Finite stand-ins where invalid: nothing below sees a NaN.
+    p = jnp.where(valid, p, 0.0)
+    v = jnp.where(valid, v, 0.0)
+    lo_t = jnp.where(valid, min_time, 0.0)
+    hi_t = jnp.where(valid, horizon, 1.0)
+    speed = jnp.linalg.norm(v)
+    moving = speed > stationary_speed
+    direction = jnp.where(moving, v / jnp.where(moving, speed, 1.0), 0.0)
+
+    def score_at(t):
+        return _score(workspace, offsets, p + t * v)
+
+    times = jnp.linspace(0.0, 1.0, n_samples, dtype=dtype) * (hi_t - lo_t) + lo_t
+    scores = score_at(times[:, None])
+    best = jnp.argmax(scores)
+    t_best, s_best = times[best], scores[best]
+    bracket_lo = times[jnp.maximum(best - 1, 0)]
+    bracket_hi = times[jnp.minimum(best + 1, n_samples - 1)]
+    if refine_iterations:
+        t_ref, s_ref = _golden_max(score_at, bracket_lo, bracket_hi, refine_iterations)
+        better = s_ref > s_best
+        t_best = jnp.where(better, t_ref, t_best)
+        s_best = jnp.where(better, s_ref, s_best)
+    # Newton on the score's derivative: comparisons stall at ~sqrt(eps), the derivative does
+    # not. A step is taken only where the score is concave and stays in the bracket.
+    d1 = jax.grad(score_at)
+    d2 = jax.grad(d1)
+    for _ in range(newton_iterations):
+        g, h = d1(t_best), d2(t_best)
+        t_new = t_best - g / jnp.where(h < 0, h, -1.0)
+        ok = (h < 0) & jnp.isfinite(t_new) & (t_new >= bracket_lo) & (t_new <= bracket_hi)
+        t_best = jnp.where(ok, t_new, t_best)
+    if newton_iterations:
+        s_best = score_at(t_best)
+    threshold = jnp.asarray(workspace.threshold, dtype)
+    # A standing target: its current position is the only candidate.
+    t_best = jnp.where(moving, t_best, 0.0)
+    s_here = score_at(jnp.zeros((), dtype))
+    s_best = jnp.where(moving, s_best, s_here)
+    tossable = valid & (s_best >= threshold)
+    rel = (p - origin)[:2]
+    receding = jnp.dot(rel, v[:2]) > 0
+    status = jnp.where(
+        ~valid, InterceptStatus.INVALID_INPUT,
+        jnp.where(~moving, InterceptStatus.TARGET_STATIONARY,
+                  jnp.where(tossable, InterceptStatus.OK,
+                            jnp.where(receding, InterceptStatus.MOVING_AWAY,
+                                      InterceptStatus.NO_TOSSABLE_POINT)))).astype(jnp.int32)
+    zero = jnp.zeros((), dtype)
+    return Intercept(
+        position=jnp.where(valid, p + t_best * v, 0.0),
+        time=jnp.where(valid, t_best, zero),
+        likelihood=jnp.where(valid, s_best, zero),
+        tossable=tossable,
+        status=status,
+        direction=direction,
+        distance=jnp.where(valid, t_best * speed, zero),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# State-to-go (Sec. 6.2, Eq. 32-37).
+
+
+def state_to_go(intercept: Intercept, flight_time, *, robot_path_length, robot_average_speed,
+                target_average_speed):
+    """The target's state-to-go: where it is when the robot must start (Eq. 33-37).
+
+    Args:
+      intercept: the ``Intercept`` of ``select_intercept`` (its ``position`` is ``x_I^*``, its
+        ``direction`` the target's direction of motion, its ``distance`` the path length from
+        the target's current position).
+      flight_time: () free-flight time ``dt_ff`` from release to ``x_I^*`` (s), e.g.
+        ``jaxtoss.projectile.landing(release.position, release.velocity, eta, x_I[2]).time``.
+      robot_path_length: () robot path length ``L_r`` from its start to the release (m), Eq. 35
+        (``linear_ds_motion(...).path_length``).
+      robot_average_speed: () robot average speed ``v_bar^r`` on that path (m/s), > 0 unless
+        ``robot_path_length`` is 0.
+      target_average_speed: () target average speed ``v_bar^t`` (m/s; ``average_speed``).
+
+    Returns:
+      ``StateToGo``; ``start_time = (intercept.distance - distance) / v_bar^t``, which equals
+      ``intercept.time - interception_duration`` when ``v_bar^t`` is the speed the intercept was
+      predicted with. For a stationary target (status ``TARGET_STATIONARY``) the robot may start
+      now: ``position`` is the intercept, ``distance`` and ``start_time`` are 0. Non-finite or
+      negative inputs give ``INVALID_INPUT`` (zeros, never NaN); ``start_time < 0`` gives
+      ``TOO_LATE``.
+    """
+    for name, value in (("flight_time", flight_time), ("robot_path_length", robot_path_length),
+                        ("robot_average_speed", robot_average_speed),
+                        ("target_average_speed", target_average_speed)):
+        check_array(name, value, finite=False)
+    dtype = jnp.result_type(intercept.position, jnp.float32)
+    args = [jnp.asarray(a, dtype) for a in (flight_time, robot_path_length, robot_average_speed,
+                                             target_average_speed)]
+    return _state_to_go_kernel(intercept, *args)
+
+
+@jax.jit
+def _state_to_go_kernel(intercept, flight_time, path_length, robot_speed, target_speed):
+    finite = (jnp.isfinite(flight_time) & jnp.isfinite(path_length) & jnp.isfinite(robot_speed)
+              & jnp.isfinite(target_speed))
+    valid = (finite & (flight_time >= 0) & (path_length >= 0) & (target_speed >= 0)
+             & ((robot_speed > 0) | (path_length == 0)))
+    flight_time = jnp.where(valid, flight_time, 0.0)
+    path_length = jnp.where(valid, path_length, 0.0)
+    robot_speed = jnp.where(valid & (robot_speed > 0), robot_speed, 1.0)
+    target_speed = jnp.where(valid, target_speed, 0.0)
+    status_in = intercept.status
+    stationary = status_in == InterceptStatus.TARGET_STATIONARY
+    robot_duration = path_length / robot_speed  # Eq. 34, first term
+    duration = robot_duration + flight_time  # Eq. 33-34: t_* - t_0
+    moving = ~stationary & (target_speed > 0)
+    distance = jnp.where(moving, target_speed * duration, 0.0)  # Eq. 37
+    position = intercept.position - intercept.direction * distance  # Eq. 36
+    start = jnp.where(moving, (intercept.distance - distance)
+                      / jnp.where(moving, target_speed, 1.0), 0.0)
+    status = jnp.where(
+        (status_in != InterceptStatus.OK) & ~stationary, status_in,
+        jnp.where(~valid | (~stationary & ~moving), InterceptStatus.INVALID_INPUT,
+                  jnp.where(start < 0, InterceptStatus.TOO_LATE, status_in))).astype(jnp.int32)
+    return StateToGo(
+        position=jnp.where(valid, position, 0.0),
+        distance=jnp.where(valid, distance, 0.0),
+        robot_duration=jnp.where(valid, robot_duration, 0.0),
+        interception_duration=jnp.where(valid, duration, 0.0),
+        start_time=jnp.where(valid, start, 0.0),
+        status=status,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Robot path length and average speed from a linear DS (Sec. 6.2 items 2-3).
+
+
+def linear_ds_motion(start_position, release_position, *, gain=1.5, max_speed=1.15,
+                     tolerance=0.01, dt=0.005, max_time=10.0):
+    """Path length and average speed of ``xdot = -K (x - x_r)`` from ``x_0`` to ``x_r`` (Eq. 35).
+
+    Integrates the DS (RK4, step ``dt``) with the speed saturated at ``max_speed`` until the
+    position comes within ``tolerance`` of the release position; the crossing inside the last
+    step is interpolated linearly in the distance. The path length is the sum of the chords of
+    the steps (exact for the straight path of this DS).
+
+    Args:
+      start_position: (3,) current robot (object) position ``x^r(t_0)`` (m); for the dual arm the
+        absolute position of the two end-effectors (the paper's footnote 7).
+      release_position: (3,) release position ``x^r(t_r)`` (m).
+      gain: () DS gain K (1/s); 1.5, the authors' absolute-motion gain (reference setup).
+      max_speed: () speed saturation (m/s), None for none; 1.15, the authors' maximum
+        end-effector speed.
+      tolerance: () distance to the release position that counts as arrived (m), > 0. The
+        linear DS approaches ``x_r`` only exponentially, so the duration grows as
+        ``ln(|x_0 - x_r| / tolerance) / K``; 1 cm by default, a choice (the paper's toss DS
+        passes the release point at speed and has no such tail).
+      dt: static RK4 step (s).
+      max_time: static longest motion integrated (s).
+
+    Returns:
+      ``RobotMotion``; ``reached`` False (with the values at ``max_time``) when not arrived,
+      and zeros when the input is non-finite or the gain, speed or tolerance not positive.
+    """
+    check_array("start_position", start_position, last_dims=(3,), finite=False)
+    check_array("release_position", release_position, last_dims=(3,), finite=False)
+    dtype = _float(start_position, release_position, gain)
+    vmax = math.inf if max_speed is None else max_speed
+    args = [jnp.asarray(a, dtype) for a in (start_position, release_position, gain, vmax,
+                                             tolerance)]
+    return _ds_kernel(*args, float(dt), int(math.ceil(max_time / dt)))
+
+
+@functools.partial(jax.jit, static_argnums=(5, 6))
+def _ds_kernel(x0, xr, gain, vmax, tol, dt, max_steps):
+    valid = (jnp.all(jnp.isfinite(x0)) & jnp.all(jnp.isfinite(xr)) & jnp.isfinite(gain)
+             & (gain > 0) & (vmax > 0) & jnp.isfinite(tol) & (tol > 0))
+    x0 = jnp.where(valid, x0, 0.0)
+    xr = jnp.where(valid, xr, 0.0)
+    gain = jnp.where(valid, gain, 1.0)
+    vmax = jnp.where(valid, vmax, 1.0)
+    tol = jnp.where(valid, tol, 1.0)
+
+    def f(x):
+        xdot = -gain * (x - xr)
+        speed = jnp.linalg.norm(xdot)
+        return xdot * jnp.minimum(1.0, vmax / jnp.maximum(speed, 1e-30))
+
+    def rk4(x):
+        k1 = f(x)
+        k2 = f(x + 0.5 * dt * k1)
+        k3 = f(x + 0.5 * dt * k2)
+        k4 = f(x + dt * k3)
+        return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+    def cond(s):
+        k, x, _, _ = s
+        return (k < max_steps) & (jnp.linalg.norm(x - xr) > tol)
+
+    def body(s):
+        k, x, length, time = s
+        x_new = rk4(x)
+        d_old, d_new = jnp.linalg.norm(x - xr), jnp.linalg.norm(x_new - xr)
+        # Fraction of the step to the tolerance sphere (1 unless it is crossed in this step).
+        frac = jnp.where(d_new <= tol, (d_old - tol) / jnp.maximum(d_old - d_new, 1e-30), 1.0)
+        frac = jnp.clip(frac, 0.0, 1.0)
+        # Time from the step count (no float sum of 1e3 steps): frac < 1 only on the last one.
+        return (k + 1, x_new, length + frac * jnp.linalg.norm(x_new - x),
+                (k.astype(x.dtype) + frac) * dt)
+
+    zero = jnp.zeros((), x0.dtype)
+    _, x, length, time = jax.lax.while_loop(cond, body, (jnp.int32(0), x0, zero, zero))
+    reached = valid & (jnp.linalg.norm(x - xr) <= tol)
+    speed = jnp.where(time > 0, length / jnp.where(time > 0, time, 1.0), 0.0)
+    return RobotMotion(
+        path_length=jnp.where(valid, length, 0.0),
+        duration=jnp.where(valid, time, 0.0),
+        average_speed=jnp.where(valid, speed, 0.0),
+        reached=reached,
+    )
