@@ -1,0 +1,268 @@
+"""Fig. 10-11 of the paper (Sec. 4.4): ten feasible release states of the dual arm.
+
+For each landing point of ``configs/release_figures.yaml`` (default: ten points on the tray
+surface of the conveyor, x 0.70-0.85 m, |y| <= 0.4 m, z 0.25 m) the release state is solved with
+``jaxtoss.release.solve_release`` (Algorithm 1; backend ``clarabel`` by default, ``backend=jax``
+to switch). Writes into the Hydra run directory, with copies in ``docs/figures/``:
+
+``release_fig10.png`` (Fig. 10)
+    The release configurations: both arms' link polylines (forward kinematics of
+    ``jaxtoss.robot``: base, the seven joint frames, flange, pad), the object's release
+    position (green), release velocity (red arrow), its free flight under drag
+    (``jaxtoss.projectile.trajectory``, black) to the landing point (cyan) and the 0.05 m
+    tolerance circle (magenta); in 3-D, from above and from the side.
+``release_fig11.png`` (Fig. 11)
+    Release joint positions (top) and velocities (bottom) of the left and right arm against
+    their limits (``DualArm.q_min``/``q_max``, red dashed; ``+-dq_max``, black dashed).
+
+Prints a table: landing point, feasible, status, landing error (exact free-flight model),
+SQP iterations, release speed, the largest ``|dq_j| / dq_max_j`` and the solve time.
+
+Usage: ``python experiments/release_figures.py [backend=jax] [landing_points=[[...],...]]``.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import shutil
+import time
+
+import hydra
+import jax
+import numpy as np
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+
+def link_points(arm, q) -> np.ndarray:
+    """(10, 3) points of one arm's link polyline in the world frame: base, joints 1-7, flange,
+    pad (tool point). Follows ``jaxtoss.robot.arm.chain_kinematics``: joint i's frame is
+    ``T_{i-1} [R_i Rz(q_i) | t_i]``.
+
+    Args:
+      arm: a ``jaxtoss.robot.Arm``.
+      q: (7,) joint angles of that arm.
+    """
+    rot = np.asarray(arm.base_rotation, float)
+    pos = np.asarray(arm.base_position, float)
+    points = [pos]
+    for t_i, r_i, q_i in zip(np.asarray(arm.joint_translation, float),
+                             np.asarray(arm.joint_rotation, float), np.asarray(q, float)):
+        c, s = np.cos(q_i), np.sin(q_i)
+        pos = pos + rot @ t_i
+        rot = rot @ r_i @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        points.append(pos)
+    flange = pos + rot @ np.asarray(arm.flange_translation, float)
+    tool = flange + float(arm.tool_length) * rot[:, 2]
+    return np.stack(points + [flange, tool])
+
+
+def flight_path(position, velocity, eta, landing_height, n=60):
+    """(n, 3) object flight from the release to the landing plane (1 s if it never lands)."""
+    from jaxtoss import projectile
+
+    t_land = float(projectile.landing(position, velocity, eta, landing_height).time)
+    times = np.linspace(0.0, t_land if np.isfinite(t_land) else 1.0, n)
+    return np.asarray(projectile.trajectory(position, velocity, eta, times).position)
+
+
+def solve_points(points, eta, *, robot, backend, config):
+    """Solve every landing point; returns (states as numpy ``ReleaseState``s, times (s),
+    compile-and-first-call time (s))."""
+    from jaxtoss import release
+
+    def solve(p):
+        return jax.block_until_ready(release.solve_release(p, eta, robot=robot, backend=backend,
+                                                           config=config))
+
+    t0 = time.perf_counter()
+    solve(points[0])
+    first = time.perf_counter() - t0
+    states, times = [], []
+    for p in points:
+        t0 = time.perf_counter()
+        out = solve(p)
+        times.append(time.perf_counter() - t0)
+        states.append(jax.tree.map(np.asarray, out))
+    return states, np.asarray(times), first
+
+
+def rows_of(points, states, times, robot):
+    """One dict per landing point: the quantities of the printed table."""
+    from jaxtoss import release
+
+    dq_max = robot.dq_max
+    return [{
+        "landing_point": np.asarray(p, float),
+        "feasible": bool(s.feasible),
+        "status": release.ReleaseStatus(int(s.status)).name,
+        "landing_error": float(s.landing_error),
+        "iterations": int(s.iterations),
+        "speed": float(np.linalg.norm(s.velocity)),
+        "velocity_ratio": float(np.max(np.abs(s.dq) / dq_max)),
+        "solve_s": float(t),
+    } for p, s, t in zip(points, states, times, strict=True)]
+
+
+def format_table(rows) -> str:
+    """The printed Markdown table."""
+    lines = ["| # | landing point (m) | feasible | status | landing error (mm) | iterations "
+             "| speed (m/s) | max abs(dq)/dq_max | solve (ms) |",
+             "|---:|---|---|---|---:|---:|---:|---:|---:|"]
+    for i, r in enumerate(rows):
+        p = ", ".join(f"{v:.2f}" for v in r["landing_point"])
+        lines.append(f"| {i} | ({p}) | {r['feasible']} | {r['status']} | "
+                     f"{r['landing_error'] * 1e3:.1f} | {r['iterations']} | {r['speed']:.3f} | "
+                     f"{r['velocity_ratio']:.3f} | {r['solve_s'] * 1e3:.1f} |")
+    return "\n".join(lines)
+
+
+def _circle(center, radius, n=64):
+    a = np.linspace(0.0, 2.0 * np.pi, n)
+    return np.stack([center[0] + radius * np.cos(a), center[1] + radius * np.sin(a),
+                     np.full(n, center[2])], -1)
+
+
+def plot_configurations(robot, states, targets, eta, path, *, tolerance_radius=0.05):
+    """Fig. 10: release configurations, release velocities and flights; 3-D, top, side."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(16, 5.5))
+    ax3 = fig.add_subplot(1, 3, 1, projection="3d")
+    top = fig.add_subplot(1, 3, 2)
+    side = fig.add_subplot(1, 3, 3)
+    views = ((ax3, (0, 1, 2)), (top, (0, 1)), (side, (0, 2)))
+    colors = plt.get_cmap("tab10")
+    for k, (s, target) in enumerate(zip(states, targets, strict=True)):
+        c = colors(k % 10)
+        arms = [link_points(arm, s.q[7 * i:7 * i + 7]) for i, arm in enumerate(robot.arms)]
+        fl = flight_path(s.position, s.velocity, eta, target[2])
+        ring = _circle(target, tolerance_radius)
+        arrow = 0.25 * np.asarray(s.velocity)  # drawn as the displacement in 0.25 s
+        style = "k-" if s.feasible else "k:"
+        for ax, idx in views:
+            for pts in arms:
+                ax.plot(*pts[:, idx].T, "-o", color=c, lw=1.2, ms=2, alpha=0.7)
+            ax.plot(*fl[:, idx].T, style, lw=1)
+            ax.plot(*ring[:, idx].T, "m-", lw=0.8)
+            ax.plot(*np.asarray(target)[list(idx)], "o", color="c", ms=5, mec="k", mew=0.4)
+            ax.plot(*np.asarray(s.position)[list(idx)], "o", color="limegreen", ms=5,
+                    mec="k", mew=0.4)
+            if not s.feasible:
+                ax.plot(*np.asarray(target)[list(idx)], "rx", ms=8)
+        ax3.quiver(*s.position, *arrow, color="r", lw=1.2)
+        for ax, idx in views[1:]:
+            ax.annotate("", xy=np.asarray(s.position)[list(idx)] + arrow[list(idx)],
+                        xytext=np.asarray(s.position)[list(idx)],
+                        arrowprops=dict(arrowstyle="->", color="r", lw=1.2))
+    for ax, idx in views:
+        bases = np.stack([np.asarray(a.base_position) for a in robot.arms])
+        ax.plot(*bases[:, idx].T, "ks", ms=6)
+    n_ok = sum(bool(s.feasible) for s in states)
+    ax3.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)",
+            title=f"{n_ok}/{len(states)} feasible release states (eta = {eta:.4f} 1/m)")
+    ax3.set_box_aspect((1.0, 1.6, 1.0))
+    top.set(xlabel="x (m)", ylabel="y (m)", title="top view")
+    side.set(xlabel="x (m)", ylabel="z (m)", title="side view")
+    for ax in (top, side):
+        ax.set_aspect("equal")
+        ax.grid(alpha=0.3)
+    fig.suptitle("Fig. 10: release configurations (links, green: release position, red: "
+                 "release velocity x 0.25 s), flights (black) to the landing points (cyan), "
+                 f"{tolerance_radius:g} m tolerance (magenta)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_joint_states(robot, states, path):
+    """Fig. 11: release joint positions (top) and velocities (bottom) against their limits."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 2, figsize=(12, 7.6), sharex=True)
+    colors = plt.get_cmap("tab10")
+    joints = np.arange(1, 8)
+    n = len(states)
+    offsets = (np.arange(n) - 0.5 * (n - 1)) * (0.6 / max(n, 1))
+    for i, arm in enumerate(robot.arms):
+        for row, (field, lo, hi, lim_style) in enumerate((
+                ("q", np.asarray(arm.q_min), np.asarray(arm.q_max), "r--"),
+                ("dq", -np.asarray(arm.dq_max), np.asarray(arm.dq_max), "k--"))):
+            ax = axes[row, i]
+            for j in range(7):
+                for bound in (lo[j], hi[j]):
+                    ax.plot([joints[j] - 0.4, joints[j] + 0.4], [bound, bound], lim_style, lw=1.2)
+            for k, s in enumerate(states):
+                vals = np.asarray(getattr(s, field))[7 * i:7 * i + 7]
+                ax.plot(joints + offsets[k], vals, "o" if s.feasible else "x",
+                        color=colors(k % 10), ms=5, label=f"#{k}" if (row, i) == (0, 0) else None)
+            ax.axhline(0.0, color="0.7", lw=0.6)
+            unit = "rad" if field == "q" else "rad/s"
+            side = "left" if i == 0 else "right"
+            ax.set(ylabel=f"{field} ({unit})", title=f"{side} arm ({arm.model}): joint "
+                   f"{'positions' if field == 'q' else 'velocities'}")
+            ax.grid(alpha=0.3)
+    for ax in axes[1]:
+        ax.set(xlabel="joint", xticks=joints)
+    fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="lower center", ncol=10,
+               fontsize=8, title="landing point (table row)", title_fontsize=8)
+    fig.suptitle("Fig. 11: joint-space release states (o: feasible, x: not) and limits (red "
+                 "dashed: position, black dashed: velocity)", fontsize=10)
+    fig.tight_layout(rect=(0.0, 0.07, 1.0, 1.0))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run(cfg: DictConfig) -> dict:
+    """Solve, print and plot the release states of ``cfg``; returns the table rows and paths."""
+    if cfg.x64:
+        jax.config.update("jax_enable_x64", True)
+    from jaxtoss import projectile, release
+    from jaxtoss.robot import DualArm
+
+    obj = cfg.object
+    eta = (float(cfg.eta) if cfg.eta is not None else
+           float(projectile.eta_of(obj.mass, obj.drag_coefficient, obj.size**2, obj.air_density)))
+    robot = DualArm.from_config(cfg.robot)
+    config = release.ReleaseConfig(**OmegaConf.to_container(cfg.release, resolve=True))
+    points = np.asarray(OmegaConf.to_container(cfg.landing_points), float).reshape(-1, 3)
+    states, times, first = solve_points(points, eta, robot=robot, backend=cfg.backend,
+                                        config=config)
+    rows = rows_of(points, states, times, robot)
+    print(f"eta = {eta:.5f} 1/m, backend {cfg.backend}, compile + first call {first:.1f} s, "
+          f"median solve {np.median(times) * 1e3:.1f} ms")
+    print(format_table(rows))
+    ok = [r for r in rows if r["feasible"]]
+    print(f"feasible: {len(ok)}/{len(rows)}" + (
+        f"; landing error of the feasible: max {max(r['landing_error'] for r in ok) * 1e3:.1f}"
+        f" mm; at a joint velocity limit (>= 99%): "
+        f"{sum(r['velocity_ratio'] >= 0.99 for r in ok)}" if ok else ""))
+    out = pathlib.Path(HydraConfig.get().runtime.output_dir)
+    paths = [out / cfg.fig10, out / cfg.fig11]
+    plot_configurations(robot, states, points, eta, paths[0],
+                        tolerance_radius=float(cfg.tolerance_radius))
+    plot_joint_states(robot, states, paths[1])
+    if cfg.docs_dir:
+        docs = pathlib.Path(hydra.utils.to_absolute_path(cfg.docs_dir))
+        docs.mkdir(parents=True, exist_ok=True)
+        for p in paths:
+            shutil.copyfile(p, docs / p.name)
+    for p in paths:
+        print(f"figure {p}")
+    return {"eta": eta, "rows": rows, "paths": paths, "compile_s": first}
+
+
+@hydra.main(config_path="pkg://jaxtoss.configs", config_name="release_figures",
+            version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    run(cfg)
+
+
+if __name__ == "__main__":
+    main()
