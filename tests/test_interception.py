@@ -313,6 +313,29 @@ def test_config_file_matches_defaults():
             assert default == value, (section, key)
 
 
+def test_on_a_tossable_workspace_built_from_a_gmm():
+    workspace = pytest.importorskip("jaxtoss.workspace", reason="jaxtoss.workspace not written yet")
+    from jaxtoss.mixture import GMM
+
+    # Two anisotropic components, the stronger one off the belt line: the best point of the
+    # path is not a component mean, and only a brute force knows it.
+    rot = np.array([[np.cos(0.6), -np.sin(0.6), 0.0], [np.sin(0.6), np.cos(0.6), 0.0],
+                    [0.0, 0.0, 1.0]])
+    cov = np.stack([rot @ np.diag([0.08, 0.02, 0.03]) @ rot.T, np.diag([0.05, 0.1, 0.04])])
+    gmm = GMM(np.array([0.7, 0.3], np.float32),
+              np.array([[0.9, 0.2, 0.4], [0.6, -0.5, 0.2]], np.float32), cov.astype(np.float32))
+    ws = workspace.TossableWorkspace.from_gmm(gmm, threshold=1.0, eta=0.0224)
+    out = I.select_intercept(ws, TRAY, BELT, n_samples=51)
+    times = np.linspace(0.0, I.DEFAULT_HORIZON, 20001)
+    dense = np.asarray(ws.likelihood(TRAY + times[:, None] * BELT))
+    assert int(out.status) == S.OK and bool(out.tossable) == bool(ws.is_tossable(out.position))
+    assert float(out.likelihood) >= dense.max() * (1 - 1e-6)
+    assert abs(float(out.time) - times[np.argmax(dense)]) <= times[1]
+    jitted = jax.jit(lambda w, p: I.select_intercept(w, p, jnp.asarray(BELT, jnp.float32)))(
+        ws, jnp.asarray(TRAY, jnp.float32))
+    np.testing.assert_allclose(jitted.position, out.position, atol=1e-6)
+
+
 def test_default_tray_on_the_shipped_workspace():
     workspace = pytest.importorskip("jaxtoss.workspace", reason="jaxtoss.workspace not written yet")
     from jaxtoss.resources import asset_path
