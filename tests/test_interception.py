@@ -163,13 +163,15 @@ def test_shape_errors_raise_eagerly():
 
 def test_jit_matches_eager_and_does_not_recompile():
     ws = blob([0.75, 0.2, 0.25])
-    eager = I.select_intercept(ws, TRAY, BELT)
-    jitted = jax.jit(lambda w, p, v: I.select_intercept(w, p, v))
-    out = jitted(ws, jnp.asarray(TRAY, jnp.float32), jnp.asarray(BELT, jnp.float32))
+    dtype = jnp.result_type(float)  # float64 under --x64
+    tray, belt = jnp.asarray(TRAY, dtype), jnp.asarray(BELT, dtype)
+    eager = I.select_intercept(ws, tray, belt)
+    out = jax.jit(lambda w, p, v: I.select_intercept(w, p, v))(ws, tray, belt)
     for a, b in zip(eager, out):
+        assert a.dtype == b.dtype
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    vmapped = jax.vmap(lambda p: I.select_intercept(ws, p, jnp.asarray(BELT, jnp.float32)))(
-        jnp.asarray(np.stack([TRAY, [0.75, 1.0, 0.25], [3.0, 2.0, 0.25]]), jnp.float32))
+    vmapped = jax.vmap(lambda p: I.select_intercept(ws, p, belt))(
+        jnp.asarray(np.stack([TRAY, [0.75, 1.0, 0.25], [3.0, 2.0, 0.25]]), dtype))
     np.testing.assert_array_equal(vmapped.status, [S.OK, S.OK, S.NO_TOSSABLE_POINT])
     np.testing.assert_allclose(vmapped.position[1], eager.position, atol=1e-5)
     size = I._intercept_kernel._cache_size()
