@@ -161,11 +161,14 @@ def rk4_step(state, eta, h):
     return state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
-def first_crossing(state0, eta, level, *, axis, descending, step, max_time):
+def first_crossing(state0, eta, level, *, axis, descending, step, max_time, early_exit=False):
     """First crossing of ``state[0, axis] = level`` in the given direction.
 
     Integrates with fixed RK4 steps, freezes on the last state before the crossing, then solves
     for the partial step ``tau`` with Newton's method (the last update differentiable).
+    With ``early_exit`` the steps run in a ``lax.while_loop`` that stops at the crossing
+    (a 1 m toss takes ~25 of the 150 steps of a 3 s budget): same result, forward-mode
+    differentiable (jvp, jacfwd), but not reverse-mode (``jax.grad``) differentiable.
 
     Args:
       state0: (2, d) release state.
@@ -175,6 +178,7 @@ def first_crossing(state0, eta, level, *, axis, descending, step, max_time):
       descending: static bool; True: from above ``level`` to at-or-below it; False: upwards.
       step: static float, RK4 step (s).
       max_time: static float, longest flight searched (s).
+      early_exit: static bool, stop stepping at the crossing (see above).
 
     Returns:
       ``(state, time, reached)``: (2, d) state at the crossing, () time, () bool.
@@ -213,7 +217,14 @@ def first_crossing(state0, eta, level, *, axis, descending, step, max_time):
         return (s, t, done_next), None
 
     init = (state0, jnp.zeros((), dtype), jnp.zeros((), bool))
-    (s_k, t_k, reached), _ = jax.lax.scan(body, init, None, length=n_steps)
+    if early_exit:
+        def cond(c):
+            return (~c[0][2]) & (c[1] < n_steps)
+
+        (s_k, t_k, reached), _ = jax.lax.while_loop(
+            cond, lambda c: (body(c[0], None)[0], c[1] + 1), (init, 0))
+    else:
+        (s_k, t_k, reached), _ = jax.lax.scan(body, init, None, length=n_steps)
 
     def residual(tau, s_k=s_k, eta=eta, level=level):
         return sign * (rk4_step(s_k, eta, tau)[0, axis] - level)
@@ -254,7 +265,7 @@ def _result_dtype(*xs):
 
 
 def landing(release_position, release_velocity, eta, landing_height=0.0, *,
-            step=DEFAULT_STEP, max_time=DEFAULT_MAX_TIME):
+            step=DEFAULT_STEP, max_time=DEFAULT_MAX_TIME, early_exit=False):
     """Landing point and flight time of released objects (Eq. 8).
 
     Args:
@@ -264,6 +275,8 @@ def landing(release_position, release_velocity, eta, landing_height=0.0, *,
       landing_height: (...,) height z of the landing plane (m).
       step: RK4 step (s), static.
       max_time: longest flight searched (s), static.
+      early_exit: static; stop stepping at the crossing (``lax.while_loop``): faster for short
+        flights, forward-mode differentiable only (see ``first_crossing``).
 
     Returns:
       ``Landing(position (..., 3), time (...,), reached (...,))``, the batch shape being the
@@ -291,13 +304,17 @@ def landing(release_position, release_velocity, eta, landing_height=0.0, *,
     eta = jnp.broadcast_to(eta, batch).reshape(-1)
     z = jnp.broadcast_to(z, batch).reshape(-1)
     n = x0.shape[0]
-    x0, v0, eta, z = pad_rows(bucket_size(n), (x0, 0.0), (v0, 0.0), (eta, 0.0), (z, -1.0))
-    pos, t, ok = _landing_flat(x0, v0, eta, z, step=step, max_time=max_time)
+    # Eager calls are padded to a few bucket sizes (few compilations); traced ones (inside the
+    # caller's jit or vmap) are compiled for their shape anyway.
+    n_pad = n if is_traced(x0, v0, eta, z) else bucket_size(n)
+    x0, v0, eta, z = pad_rows(n_pad, (x0, 0.0), (v0, 0.0), (eta, 0.0), (z, -1.0))
+    pos, t, ok = _landing_flat(x0, v0, eta, z, step=step, max_time=max_time,
+                               early_exit=early_exit)
     return Landing(pos[:n].reshape(batch + (3,)), t[:n].reshape(batch), ok[:n].reshape(batch))
 
 
-@functools.partial(jax.jit, static_argnames=("step", "max_time"))
-def _landing_flat(x0, v0, eta, z, *, step, max_time):
+@functools.partial(jax.jit, static_argnames=("step", "max_time", "early_exit"))
+def _landing_flat(x0, v0, eta, z, *, step, max_time, early_exit=False):
     def one(x0, v0, eta, z):
         valid = jnp.all(jnp.isfinite(x0)) & jnp.all(jnp.isfinite(v0)) & jnp.isfinite(z)
         valid &= jnp.isfinite(eta) & (eta >= 0)
@@ -307,7 +324,8 @@ def _landing_flat(x0, v0, eta, z, *, step, max_time):
         etas = jnp.where(valid, eta, 0.0)
         zs = jnp.where(valid, z, 1.0)
         s, t, reached = first_crossing(jnp.stack([x0s, v0s]), etas, zs, axis=2,
-                                       descending=True, step=step, max_time=max_time)
+                                       descending=True, step=step, max_time=max_time,
+                                       early_exit=early_exit)
         ok = reached & valid
         pos = s[0].at[2].set(zs)  # exactly on the plane (the Newton residual is ~1e-16)
         return jnp.where(ok, pos, jnp.nan), jnp.where(ok, t, jnp.nan), ok

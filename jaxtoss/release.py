@@ -27,9 +27,15 @@ minimum speed (Eq. 18). Each iteration ``k``, at the state ``(q_k, dq_k)``:
 Stopping (Sec. 4.3): a feasible state whose release ``(x_r(q_k), xdot^f)`` lands within
 ``landing_tol`` of ``x_l`` under the *exact* free-flight model (``jaxtoss.projectile``, not only
 the learned map); or the cost of Eq. 18 on a plateau for ``plateau_iterations``; or
-``max_iterations``. Beyond the paper, the found release velocity is then corrected by Newton
-steps through the differentiable rollout (``throwing_map.refine``) and re-projected onto the
-feasible set by the top-level QP, so that feasible releases land within millimetres.
+``max_iterations``. Beyond the paper, a candidate landing within ``polish_radius`` is
+*polished*: Gauss-Newton steps on the exact landing error in joint-velocity space (the landing
+point linearised by forward-mode autodiff of the rollout), each one a top-level QP with the same
+grasp equality and velocity bounds. The polished release lands within millimetres, and
+candidates the paper's rule would reject (the closest feasible velocity to the minimum-speed
+one misses by more than the tolerance, but another feasible velocity hits) become feasible, so
+the loop also stops earlier. The exact rollout runs only for candidates whose drag-free
+landing point lies near that of ``v_r`` (a cheap gate; under ``jit`` without ``vmap`` the
+skipped work costs nothing).
 
 Both QP levels go through ``jaxtoss.qp.solve``: ``backend="clarabel"`` (host callback) or
 ``"jax"`` (batched interior point; ``solve_release_batch`` vmaps it). The whole solve is one
@@ -115,9 +121,20 @@ class ReleaseConfig(NamedTuple):
       w_angular: top-level weight on the object's angular velocity.
       damping: Tikhonov weight on dq (top) and ddq (bottom).
       pinv_damping: damping of the inverse of ``J_r`` in Eq. 29.
-      stop_at_first_feasible: the paper's rule; False runs on to the plateau and returns the
-        slowest feasible release seen.
-      refine_iterations: Newton steps through the rollout on the final release (0: off).
+      stop_at_first_feasible: the paper's rule, made precise: stop at the first feasible
+        candidate landing within ``accurate_tol``; a feasible one landing between
+        ``accurate_tol`` and ``landing_tol`` lets the loop run on for at most ``patience``
+        iterations, and the most accurate feasible candidate is returned
+        (``accurate_tol = landing_tol`` is the paper's rule exactly). False runs on to the
+        plateau and returns the slowest feasible release seen.
+      accurate_tol: landing error (m) that stops the loop at once (see above).
+      patience: iterations the loop may run on after its first feasible candidate.
+      polish_iterations: Gauss-Newton steps on the exact landing error of a candidate within
+        ``polish_radius`` of the target (beyond the paper; 0: off).
+      polish_radius: largest landing error (m) of a candidate that gets polished.
+      polish_tol: landing error (m) below which a candidate is left as it is.
+      polish_damping: proximal weight of a polish step.
+      polish_weight: weight of the landing residual against the angular-velocity term.
       qp: ``jaxtoss.qp.QPSettings`` of both levels. An approximate QP step is enough inside
         the SQP (the next iteration corrects it, and the returned state's limits, grasp and
         landing are verified independently), hence the loose ``reduced_tol_factor``.
@@ -140,7 +157,13 @@ class ReleaseConfig(NamedTuple):
     damping: float = 1e-4
     pinv_damping: float = 1e-2
     stop_at_first_feasible: bool = True
-    refine_iterations: int = 2
+    accurate_tol: float = 0.005
+    patience: int = 6
+    polish_iterations: int = 3
+    polish_radius: float = 0.25
+    polish_tol: float = 0.002
+    polish_damping: float = 1e-3
+    polish_weight: float = 100.0
     qp: qp.QPSettings = qp.QPSettings(max_iter=50, reduced_tol_factor=1e4)
 
 
@@ -258,6 +281,19 @@ def default_start(robot: DualArm | None = None) -> np.ndarray:
 # One SQP solve.
 
 
+class _Candidate(NamedTuple):
+    """The release candidate of one SQP iterate: the box at ``q`` released with ``dq``."""
+
+    q: jax.Array  # (14,)
+    dq: jax.Array  # (14,)
+    position: jax.Array  # (3,) x_r(q)
+    velocity: jax.Array  # (3,) J_p dq
+    error: jax.Array  # () exact landing error (m); inf: not reached or not checked
+    limits: jax.Array  # () joint position and velocity limits hold
+    grasp: jax.Array  # () |J_c dq|_inf <= grasp_tol
+    qp_ok: jax.Array  # () the top-level QP converged
+
+
 class _Carry(NamedTuple):
     q: jax.Array
     dq: jax.Array
@@ -266,7 +302,11 @@ class _Carry(NamedTuple):
     plateau: jax.Array
     done: jax.Array
     qp_failed: jax.Array
-    best: tuple  # (q, dq_f, score, found)
+    found: jax.Array  # a feasible candidate was seen
+    since_found: jax.Array  # iterations since the first feasible candidate
+    best_score: jax.Array  # landing error (stop_at_first_feasible) or speed of ``best``
+    best: _Candidate  # the best feasible candidate seen
+    last: _Candidate  # the latest iterate's candidate
 
 
 def _top_level(gk, v_target, cfg: ReleaseConfig, dq_max, backend):
@@ -283,47 +323,121 @@ def _top_level(gk, v_target, cfg: ReleaseConfig, dq_max, backend):
     return dq_f, j_p @ dq_f, sol.converged
 
 
+def _landing_error(position, velocity, eta, target):
+    """Exact landing error (m) of a release, inf where the flight misses the target's plane."""
+    land = projectile.landing(position, velocity, eta, target[2], early_exit=True)
+    err = jnp.linalg.norm(land.position - target)
+    return jnp.where(land.reached, err, jnp.asarray(jnp.inf, err.dtype))
+
+
+def _ballistic_landing(position, velocity, height):
+    """(2,) drag-free landing point on the plane z = height (NaN if the flight cannot reach it)."""
+    g = projectile.GRAVITY
+    disc = velocity[2] ** 2 + 2.0 * g * (position[2] - height)
+    t = (velocity[2] + jnp.sqrt(jnp.where(disc >= 0, disc, jnp.nan))) / g
+    return position[:2] + velocity[:2] * t
+
+
+def _polish(gk, dq0, target, eta, dq_max, cfg: ReleaseConfig, backend):
+    """Gauss-Newton on the exact landing error in joint-velocity space (beyond the paper).
+
+    Each step linearises the landing point ``l(J_p dq)`` by forward-mode autodiff of the
+    rollout (G = dl_xy/dv) and solves the top-level QP with the landing residual, divided
+    by the flight time (velocity units) and weighted by ``polish_weight``, in place of
+    ``|J_p dq - v_r|^2``: same grasp
+    equality, joint-velocity bounds and angular-velocity term, plus a proximal term
+    ``polish_damping |dq - dq_k|^2``. Returns the best ``(dq, J_p dq, error)`` seen (the error
+    is checked at every iterate, so a poor step cannot make the result worse).
+    """
+    j_p, j_w = gk.jac_o[:3], gk.jac_o[3:]
+    p = gk.object_position
+    dtype = dq0.dtype
+    inf = jnp.asarray(jnp.inf, dtype)
+
+    def land_xy(v):
+        land = projectile.landing(p, v, eta, target[2], early_exit=True)
+        xy = jnp.where(land.reached, land.position[:2], 0.0)
+        return xy, (xy, land.reached, land.time)
+
+    def step(carry, _):
+        dq_best, err_best, dq, mu = carry
+        g, (xy, reached, t) = jax.jacfwd(land_xy, has_aux=True)(j_p @ dq)
+        err = jnp.where(reached, jnp.linalg.norm(xy - target[:2]), inf)
+        better = err < err_best
+        dq_best = jnp.where(better, dq, dq_best)
+        err_best = jnp.where(better, err, err_best)
+        scale = 1.0 / jnp.maximum(jnp.where(reached, t, 1.0), 0.05)
+        a = scale * (g @ j_p)
+        b = scale * (g @ (j_p @ dq) + target[:2] - xy)
+        p1, q1 = qp.least_squares(a, b, jnp.full(2, cfg.polish_weight, dtype))
+        p2, q2 = qp.least_squares(j_w, jnp.zeros(3, dtype), jnp.full(3, cfg.w_angular, dtype))
+        p3, q3 = qp.least_squares(jnp.eye(14, dtype=dtype), dq, jnp.full(14, mu, dtype))
+        prob = qp.make_qp(p1 + p2 + p3 + 2 * cfg.damping * jnp.eye(14, dtype=dtype),
+                          q1 + q2 + q3, A_eq=gk.jac_c, b_eq=jnp.zeros(12, dtype),
+                          lower=-dq_max, upper=dq_max)
+        sol = qp.solve(prob, backend=backend, settings=cfg.qp)
+        use = reached & sol.converged & jnp.all(jnp.isfinite(sol.x))
+        return (dq_best, err_best, jnp.where(use, sol.x, dq_best), mu), None
+
+    mu0 = jnp.asarray(cfg.polish_damping, dtype)
+    (dq_best, err_best, dq_try, _), _ = jax.lax.scan(step, (dq0, inf, dq0, mu0), None,
+                                                    length=cfg.polish_iterations)
+    err_try = _landing_error(p, j_p @ dq_try, eta, target)
+    take = err_try < err_best
+    dq_out = jnp.where(take, dq_try, dq_best)
+    return dq_out, j_p @ dq_out, jnp.minimum(err_try, err_best)
+
+
 def _release_kernel(robot, tmap, target, eta, q0, r_des, cfg: ReleaseConfig, backend):
     dtype = q0.dtype
     q_min, q_max = _stacked(robot, "q_min", dtype), _stacked(robot, "q_max", dtype)
     dq_max, ddq_max = _stacked(robot, "dq_max", dtype), _stacked(robot, "ddq_max", dtype)
     dt = jnp.asarray(cfg.dt, dtype)
     eye3 = jnp.eye(3, dtype=dtype)
+    inf = jnp.asarray(jnp.inf, dtype)
+    # Candidates whose drag-free landing lies this far from the map velocity's are not worth
+    # an exact rollout (drag changes the gap by well under a factor of two).
+    check_radius = max(cfg.landing_tol, cfg.polish_radius if cfg.polish_iterations else 0.0)
 
     def model(q):
         return dual_grasp_kinematics(robot, q)
 
-    def evaluate(gk, q, dq_f, v_f):
-        """Exact landing error, limit and grasp checks of a candidate release at ``q``."""
-        land = projectile.landing(gk.object_position, v_f, eta, target[2])
-        err = jnp.where(land.reached, jnp.linalg.norm(land.position - target), jnp.inf)
-        limits = jnp.all(q >= q_min - 1e-6) & jnp.all(q <= q_max + 1e-6)
-        limits &= jnp.all(jnp.abs(dq_f) <= dq_max * (1 + 1e-5) + 1e-6)
-        grasp = jnp.max(jnp.abs(gk.jac_c @ dq_f)) <= cfg.grasp_tol
-        return err, limits, grasp
+    def landing_error(position, velocity):
+        return _landing_error(position, velocity, eta, target)
 
-    def body(c: _Carry) -> _Carry:
-        q, dq = c.q, c.dq
-        gk = model(q)
-        x_bar = target - gk.object_position
-        v_r, j_vr = tmap.predict_and_jacobian(x_bar, eta)
-        # Top level (Eq. 20-21).
-        dq_f, xdot_f, ok1 = _top_level(gk, v_r, cfg, dq_max, backend)
-        # Task accelerations (Eq. 29), J_r = dv_r/dx_r = -J_vr (damped inverse).
+    def polish(gk, dq0):
+        return _polish(gk, dq0, target, eta, dq_max, cfg, backend)
+
+    def candidate(gk, q, v_r):
+        """Top level (Eq. 20-21), exact landing check and polish of the iterate at ``q``."""
+        dq_f, v_f, qp_ok = _top_level(gk, v_r, cfg, dq_max, backend)
+        p = gk.object_position
+        gap = jnp.linalg.norm(_ballistic_landing(p, v_f, target[2])
+                              - _ballistic_landing(p, v_r, target[2]))
+        worth = qp_ok & (gap <= 2.0 * check_radius)  # NaN gap: False
+        err = jax.lax.cond(worth, landing_error, lambda *_: inf, p, v_f)
+        dq_c, v_c = dq_f, v_f
+        if cfg.polish_iterations:
+            need = qp_ok & (err <= cfg.polish_radius) & (err > cfg.polish_tol)
+            dq_c, v_c, err = jax.lax.cond(need, polish, lambda *_: (dq_f, v_f, err), gk, dq_f)
+        limits = jnp.all(q >= q_min - 1e-6) & jnp.all(q <= q_max + 1e-6)
+        limits &= jnp.all(jnp.abs(dq_c) <= dq_max * (1 + 1e-5) + 1e-6)
+        grasp = jnp.max(jnp.abs(gk.jac_c @ dq_c)) <= cfg.grasp_tol
+        return _Candidate(q, dq_c, p, v_c, err, limits, grasp, qp_ok), v_f
+
+    def bottom_level(gk, gk_dot, q, dq, v_r, j_vr, dq_f, xdot_f):
+        """Task accelerations (Eq. 29), the bottom-level QP (Eq. 22-28) and the update (Eq. 19)."""
         j_p, j_w = gk.jac_o[:3], gk.jac_o[3:]
         xdot = j_p @ dq
-        j_r = -j_vr
+        j_r = -j_vr  # J_r = dv_r/dx_r (damped inverse below)
         j_r_inv = j_r.T @ jnp.linalg.inv(j_r @ j_r.T + cfg.pinv_damping * eye3)
         xdd_fvr = -cfg.kp * (xdot_f - v_r) - cfg.kd * xdot
         xdd_mvr = -cfg.kd * (xdot + cfg.kp * (j_r_inv @ v_r))
         xdd_p = cfg.gamma * xdd_fvr + (1.0 - cfg.gamma) * xdd_mvr
-        omega = j_w @ dq
         xdd_o = (-cfg.kp_orientation * _rotation_error(gk.object_rotation, r_des)
-                 - cfg.kd_orientation * omega)
-        # Jdot dq of the object and contact Jacobians (forward-mode autodiff along dq).
-        _, jdot_dq_o = jax.jvp(lambda q: model(q).jac_o @ dq, (q,), (dq,))
-        _, jdot_dq_c = jax.jvp(lambda q: model(q).jac_c @ dq, (q,), (dq,))
-        # Bottom level (Eq. 22-28).
+                 - cfg.kd_orientation * (j_w @ dq))
+        # Jdot dq of the object and contact Jacobians: the tangent of the kinematics along dq.
+        jdot_dq_o, jdot_dq_c = gk_dot.jac_o @ dq, gk_dot.jac_c @ dq
         p1, q1 = qp.least_squares(j_p, xdd_p - jdot_dq_o[:3], jnp.full(3, cfg.w_position, dtype))
         p2, q2 = qp.least_squares(j_w, xdd_o - jdot_dq_o[3:],
                                   jnp.full(3, cfg.w_orientation, dtype))
@@ -343,70 +457,60 @@ def _release_kernel(robot, tmap, target, eta, q0, r_des, cfg: ReleaseConfig, bac
                           A_eq=gk.jac_c, b_eq=b_c, lower=lo, upper=hi)
         sol = qp.solve(prob, backend=backend, settings=cfg.qp)
         ddq = jnp.where(sol.converged, sol.x, 0.0)
-        # The candidate release of this iterate and the stopping rules.
-        err, limits, grasp = evaluate(gk, q, dq_f, xdot_f)
-        feasible = ok1 & limits & grasp & (err <= cfg.landing_tol)
-        speed = jnp.linalg.norm(xdot_f)
-        best_q, best_dq, best_score, found = c.best
-        better = feasible & (speed < best_score)
-        best = (jnp.where(better, q, best_q), jnp.where(better, dq_f, best_dq),
-                jnp.where(better, speed, best_score), found | feasible)
+        q_new = jnp.where(sol.converged, base + dt**2 * ddq, q)
+        return q_new, jnp.where(sol.converged, dq + dt * ddq, dq), sol.converged
+
+    def body(c: _Carry) -> _Carry:
+        q, dq = c.q, c.dq
+        gk, gk_dot = jax.jvp(model, (q,), (dq,))
+        v_r, j_vr = tmap.predict_and_jacobian(target - gk.object_position, eta)
+        cand, xdot_f = candidate(gk, q, v_r)
+        feasible = cand.qp_ok & cand.limits & cand.grasp & (cand.error <= cfg.landing_tol)
+        score = (cand.error if cfg.stop_at_first_feasible
+                 else jnp.linalg.norm(cand.velocity))
+        better = feasible & (score < c.best_score)
+        best = jax.tree.map(lambda a, b: jnp.where(better, a, b), cand, c.best)
         cost = (jnp.sum(v_r**2) + jnp.sum((xdot_f - v_r) ** 2)
                 + jnp.sum(_rotation_error(gk.object_rotation, r_des) ** 2))
         flat = jnp.abs(cost - c.cost) <= cfg.plateau_tol * jnp.maximum(cost, 1.0)
         plateau = jnp.where(flat, c.plateau + 1, 0)
-        done = (plateau >= cfg.plateau_iterations) | ~sol.converged | ~ok1
+        done = (plateau >= cfg.plateau_iterations) | ~cand.qp_ok
+        found = c.found | feasible
+        since = jnp.where(c.found, c.since_found + 1, 0)
         if cfg.stop_at_first_feasible:
-            done |= feasible
-        q_new = jnp.where(done, q, base + dt**2 * ddq)
-        dq_new = jnp.where(done, dq, dq + dt * ddq)
-        return _Carry(q_new, dq_new, c.it + 1, cost, plateau, done,
-                      c.qp_failed | ~sol.converged | ~ok1, best)
+            done |= (feasible & (cand.error <= cfg.accurate_tol)) | (found & (since >= cfg.patience))
+        q_new, dq_new, ok2 = jax.lax.cond(
+            done, lambda *a: (q, dq, jnp.ones((), bool)), bottom_level,
+            gk, gk_dot, q, dq, v_r, j_vr, cand.dq, xdot_f)
+        return _Carry(q_new, dq_new, c.it + 1, cost, plateau, done | ~ok2,
+                      c.qp_failed | ~ok2 | ~cand.qp_ok, found, since,
+                      jnp.where(better, score, c.best_score), best, cand)
 
     def cond(c: _Carry):
         return (~c.done) & (c.it < cfg.max_iterations)
 
-    zeros = jnp.zeros(14, dtype)
-    init = _Carry(q0, zeros, jnp.zeros((), jnp.int32), jnp.asarray(jnp.inf, dtype),
-                  jnp.zeros((), jnp.int32), jnp.zeros((), bool), jnp.zeros((), bool),
-                  (q0, zeros, jnp.asarray(jnp.inf, dtype), jnp.zeros((), bool)))
+    zeros, no = jnp.zeros(14, dtype), jnp.zeros((), bool)
+    blank = _Candidate(q0, zeros, jnp.zeros(3, dtype), jnp.zeros(3, dtype), inf, no, no, no)
+    izero = jnp.zeros((), jnp.int32)
+    init = _Carry(q0, zeros, izero, inf, izero, no, no, no, izero, inf, blank, blank)
     c = jax.lax.while_loop(cond, body, init)
 
-    # The returned state: the best feasible one seen, else the last iterate's candidate.
-    gk_last = model(c.q)
-    v_last, _ = tmap.predict_and_jacobian(target - gk_last.object_position, eta)
-    dq_last, _, ok_last = _top_level(gk_last, v_last, cfg, dq_max, backend)
-    best_q, best_dq, _, found = c.best
-    q = jnp.where(found, best_q, c.q)
-    dq_f = jnp.where(found, best_dq, dq_last)
-    gk = model(q)
-    v_f = gk.jac_o[:3] @ dq_f
-    err, limits, grasp = evaluate(gk, q, dq_f, v_f)
-
-    if cfg.refine_iterations:
-        # Beyond the paper: Newton on the exact landing error, then back onto the feasible set.
-        ref = throwing_map.refine(target - gk.object_position, eta, v_f,
-                                  iterations=cfg.refine_iterations)
-        dq_r, v_r, ok_r = _top_level(gk, ref.velocity, cfg, dq_max, backend)
-        err_r, limits_r, grasp_r = evaluate(gk, q, dq_r, v_r)
-        take = ok_r & jnp.all(jnp.isfinite(ref.velocity)) & limits_r & grasp_r & (err_r < err)
-        dq_f = jnp.where(take, dq_r, dq_f)
-        v_f = jnp.where(take, v_r, v_f)
-        err = jnp.where(take, err_r, err)
-
-    in_domain = tmap.in_domain(target - gk.object_position, eta)
-    feasible = limits & grasp & (err <= cfg.landing_tol)
+    # The returned state: the best feasible candidate seen, else the last one.
+    out = jax.tree.map(lambda a, b: jnp.where(c.found, a, b), c.best, c.last)
+    err = jnp.where(jnp.isinf(out.error), landing_error(out.position, out.velocity), out.error)
+    in_domain = tmap.in_domain(target - out.position, eta)
+    feasible = out.qp_ok & out.limits & out.grasp & (err <= cfg.landing_tol)
     s = ReleaseStatus
     status = jnp.where(
         feasible, s.FEASIBLE,
         jnp.where(~in_domain, s.OUT_OF_DOMAIN,
-                  jnp.where((~ok_last | c.qp_failed) & ~found, s.QP_FAILED,
-                            jnp.where(~limits, s.JOINT_LIMITS,
-                                      jnp.where(~grasp, s.GRASP_VIOLATED,
+                  jnp.where((~out.qp_ok | c.qp_failed) & ~c.found, s.QP_FAILED,
+                            jnp.where(~out.limits, s.JOINT_LIMITS,
+                                      jnp.where(~out.grasp, s.GRASP_VIOLATED,
                                                 jnp.where(c.plateau >= cfg.plateau_iterations,
                                                           s.NO_FEASIBLE_VELOCITY,
                                                           s.NOT_CONVERGED))))))
-    return ReleaseState(q, dq_f, gk.object_position, v_f, feasible, err, c.it,
+    return ReleaseState(out.q, out.dq, out.position, out.velocity, feasible, err, c.it,
                         status.astype(jnp.int32))
 
 
@@ -431,10 +535,13 @@ def _solve_one(robot, tmap, target, eta, q0, r_des, cfg, backend):
     return _guarded_kernel(robot, tmap, target, eta, q0, r_des, cfg, backend)
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "backend"))
-def _solve_many(robot, tmap, target, eta, q0, r_des, cfg, backend):
+@functools.partial(jax.jit, static_argnames=("cfg", "backend", "method"))
+def _solve_many(robot, tmap, target, eta, q0, r_des, cfg, backend, method):
     fn = functools.partial(_guarded_kernel, robot, tmap, cfg=cfg, backend=backend)
-    return jax.vmap(lambda t, e: fn(t, e, q0, r_des))(target, eta)
+    one = lambda args: fn(args[0], args[1], q0, r_des)  # noqa: E731
+    if method == "vmap":
+        return jax.vmap(one)((target, eta))
+    return jax.lax.map(one, (target, eta))
 
 
 def _inputs(robot, tmap, q0, release_orientation, dtype):
@@ -482,18 +589,33 @@ def solve_release(landing_position, eta, *, robot: DualArm | None = None, q0=Non
 def solve_release_batch(landing_positions, eta, *, robot: DualArm | None = None, q0=None,
                         release_orientation=None, backend: str = "jax",
                         config: ReleaseConfig = ReleaseConfig(), throwing_map_=None,
-                        chunk_size: int | None = None) -> ReleaseState:
-    """``solve_release`` vmapped over landing points and eta (for the tossable workspace).
+                        chunk_size: int | None = None, method: str | None = None
+                        ) -> ReleaseState:
+    """``solve_release`` over many landing points and eta (for the tossable workspace).
 
     Args:
       landing_positions: (N, 3) landing points.
       eta: (N,) or () drag parameters.
       chunk_size: solve in chunks of this many points (memory); None: all at once.
+      method: ``"vmap"`` (one vectorised solve: every member runs as many SQP iterations as
+        the slowest, and both sides of every branch are computed; the fast choice on a GPU) or
+        ``"map"`` (``lax.map``: the points one after another inside one compiled loop, each
+        stopping as soon as it is done and skipping untaken branches; the fast choice on a
+        CPU). None: ``"map"`` on a CPU, ``"vmap"`` otherwise.
       Others: as in ``solve_release``; the jax backend is the one that batches on a GPU.
 
     Returns:
       ``ReleaseState`` with leaves of leading dimension N.
+
+    Raises:
+      ValueError: (eagerly) wrong shapes, an unknown backend or method.
     """
+    if backend not in ("jax", "clarabel"):
+        raise ValueError(f"backend: expected 'jax' or 'clarabel', got {backend!r}")
+    if method is None:
+        method = "map" if jax.default_backend() == "cpu" else "vmap"
+    if method not in ("vmap", "map"):
+        raise ValueError(f"method: expected 'vmap' or 'map', got {method!r}")
     check_array("landing_positions", landing_positions, last_dims=(3,), finite=False)
     x = jnp.asarray(landing_positions)
     dtype = jnp.result_type(x, jnp.float32)
@@ -502,6 +624,7 @@ def solve_release_batch(landing_positions, eta, *, robot: DualArm | None = None,
     robot, tmap, q0, r_des = _inputs(robot, throwing_map_, q0, release_orientation, dtype)
     n = x.shape[0]
     chunk = n if chunk_size is None else int(chunk_size)
-    parts = [_solve_many(robot, tmap, x[s:s + chunk], e[s:s + chunk], q0, r_des, config, backend)
+    parts = [_solve_many(robot, tmap, x[s:s + chunk], e[s:s + chunk], q0, r_des, config, backend,
+                         method)
              for s in range(0, n, chunk)]
     return jax.tree.map(lambda *a: jnp.concatenate(a), *parts)

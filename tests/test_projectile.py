@@ -80,6 +80,22 @@ def test_landing_gradients_match_finite_differences(x64):
     np.testing.assert_allclose(jac_rev, jac, rtol=1e-10, atol=1e-12)
 
 
+def test_early_exit_equals_full_scan(x64):
+    """The while-loop rollout stops at the crossing: same landing and same forward derivatives
+    as the fixed-length scan."""
+    x0, v0, eta, h = random_releases(24, seed=3)
+    full, early = P.landing(x0, v0, eta, h), P.landing(x0, v0, eta, h, early_exit=True)
+    np.testing.assert_array_equal(early.reached, full.reached)
+    np.testing.assert_allclose(early.position, full.position, atol=1e-12)
+    np.testing.assert_allclose(early.time, full.time, atol=1e-12)
+
+    def jac(early_exit):
+        f = lambda v: P.landing(x0[0], v, eta[0], h[0], early_exit=early_exit).position  # noqa
+        return jax.jit(jax.jacfwd(f))(jnp.asarray(v0[0]))
+
+    np.testing.assert_allclose(jac(True), jac(False), atol=1e-10)
+
+
 def test_jit_and_vmap_agree_with_eager():
     x0, v0, eta, h = random_releases(8, seed=4)
     x0, v0, eta, h = (a.astype(np.float32) for a in (x0, v0, eta, h))

@@ -62,6 +62,35 @@ def test_jax_backend_batch_and_statuses():
     assert int(bad.status[0]) == R.ReleaseStatus.ETA_OUT_OF_RANGE and not bool(bad.feasible[0])
 
 
+def test_polish_lands_within_millimetres_and_rescues_points():
+    """Beyond the paper: polished candidates land within millimetres where the paper's rule
+    (closest feasible velocity to the map's, first feasible state) stops at up to 5 cm."""
+    targets = np.array([[0.8, -0.1, 0.25], [0.75, 0.2, 0.25], [0.85, -0.3, 0.25]])
+    paper = R.ReleaseConfig(polish_iterations=0, accurate_tol=0.05)
+    ours = R.solve_release_batch(targets, ETA)
+    base = R.solve_release_batch(targets, ETA, config=paper)
+    assert bool(np.all(ours.feasible))
+    for i, target in enumerate(targets):
+        err = check_state(jax.tree.map(lambda a: a[i], ours), target)
+        assert err <= 0.01, err  # accurate_tol = 5 mm, or the best within ``patience``
+    assert np.all(np.where(base.feasible, base.landing_error, np.inf)
+                  >= np.asarray(ours.landing_error))
+
+
+def test_map_and_vmap_batches_agree():
+    targets = np.array([[0.8, -0.1, 0.25], [0.72, 0.31, 0.25], [np.nan, 0.0, 0.25]])
+    a = R.solve_release_batch(targets, ETA, method="map")
+    b = R.solve_release_batch(targets, ETA, method="vmap")
+    np.testing.assert_array_equal(a.status, b.status)
+    np.testing.assert_array_equal(a.iterations, b.iterations)
+    # float32: batched and one-at-a-time kernels round differently, and the SQP (loose inner
+    # QP tolerance) carries the difference over its iterations: mm-level, same decisions.
+    np.testing.assert_allclose(a.q[:2], b.q[:2], atol=1e-2)
+    np.testing.assert_allclose(a.landing_error[:2], b.landing_error[:2], atol=3e-3)
+    with pytest.raises(ValueError, match="method"):
+        R.solve_release_batch(targets, ETA, method="pmap")
+
+
 def test_bad_arguments_raise():
     with pytest.raises(ValueError, match="landing_position"):
         R.solve_release(np.zeros(2), ETA)

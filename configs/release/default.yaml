@@ -16,5 +16,11 @@ w_orientation: 0.5
 w_angular: 1.0               # top-level weight on the object's angular velocity
 damping: 0.0001
 pinv_damping: 0.01
-stop_at_first_feasible: true # the paper's rule
-refine_iterations: 2         # Newton steps through the rollout on the final release
+stop_at_first_feasible: true # the paper's rule, made precise (accurate_tol, patience)
+accurate_tol: 0.005          # m, a feasible candidate this accurate stops the loop at once
+patience: 6                  # iterations run on after the first feasible candidate
+polish_iterations: 3         # Gauss-Newton steps on the exact landing error (0: off)
+polish_radius: 0.25          # m, candidates landing this close get polished
+polish_tol: 0.002            # m, candidates landing this close are left as they are
+polish_damping: 0.001        # proximal weight of a polish step
+polish_weight: 100.0         # landing residual vs the angular-velocity term
