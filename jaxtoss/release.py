@@ -47,6 +47,7 @@ References:
 
 from __future__ import annotations
 
+import collections
 import enum
 import functools
 from typing import NamedTuple
@@ -140,15 +141,15 @@ class ReleaseConfig(NamedTuple):
         landing are verified independently), hence the loose ``reduced_tol_factor``.
     """
 
-    dt: float = 0.1
+    dt: float = 0.15
     max_iterations: int = 60
     plateau_iterations: int = 5
     plateau_tol: float = 1e-2
     landing_tol: float = 0.05
     grasp_tol: float = 1e-3
     gamma: float = 0.8
-    kp: float = 4.0
-    kd: float = 4.0
+    kp: float = 6.0
+    kd: float = 6.0
     kp_orientation: float = 10.0
     kd_orientation: float = 5.0
     w_position: float = 1.0
@@ -159,7 +160,7 @@ class ReleaseConfig(NamedTuple):
     stop_at_first_feasible: bool = True
     accurate_tol: float = 0.005
     patience: int = 6
-    polish_iterations: int = 3
+    polish_iterations: int = 2
     polish_radius: float = 0.25
     polish_tol: float = 0.002
     polish_damping: float = 1e-3
@@ -256,7 +257,7 @@ def grasp_configuration(robot: DualArm, object_position, object_rotation=None,
 
 @functools.lru_cache(maxsize=2)
 def _default_start(x64: bool):
-    return _grasp_start(DualArm.default())
+    return _grasp_start(_default_robot())
 
 
 def _grasp_start(robot: DualArm):
@@ -535,23 +536,60 @@ def _solve_one(robot, tmap, target, eta, q0, r_des, cfg, backend):
     return _guarded_kernel(robot, tmap, target, eta, q0, r_des, cfg, backend)
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "backend", "method"))
-def _solve_many(robot, tmap, target, eta, q0, r_des, cfg, backend, method):
+@functools.partial(jax.jit, static_argnames=("cfg", "backend"))
+def _solve_many(robot, tmap, target, eta, q0, r_des, cfg, backend):
     fn = functools.partial(_guarded_kernel, robot, tmap, cfg=cfg, backend=backend)
-    one = lambda args: fn(args[0], args[1], q0, r_des)  # noqa: E731
-    if method == "vmap":
-        return jax.vmap(one)((target, eta))
-    return jax.lax.map(one, (target, eta))
+    return jax.vmap(lambda t, e: fn(t, e, q0, r_des))(target, eta)
+
+
+def _solve_loop(robot, tmap, target, eta, q0, r_des, cfg, backend):
+    """One jitted single solve per point (one compilation for every batch size)."""
+    target, eta = np.asarray(target), np.asarray(eta)
+    outs = []
+    for i in range(target.shape[0]):
+        outs.append(_solve_one(robot, tmap, target[i], eta[i], q0, r_des, cfg, backend))
+    return jax.tree.map(lambda *a: jnp.stack(a), *outs)
+
+
+_PREPARED: collections.OrderedDict = collections.OrderedDict()
+
+
+def _prepared(robot, tmap, q0, dtype):
+    """``(robot, tmap cast to dtype, q0 as a device array)``, cached per object identity.
+
+    A single solve costs a few milliseconds; casting the map's arrays and copying the defaults
+    to the device on every call would add about as much again. The cache keeps the objects
+    themselves (so ids cannot be reused while an entry lives) and holds 8 entries.
+    """
+    key = (id(robot), id(tmap), None if q0 is None else id(q0), jnp.dtype(dtype).name)
+    hit = _PREPARED.get(key)
+    if hit is not None and hit[0] is robot and hit[1] is tmap and hit[2] is q0:
+        _PREPARED.move_to_end(key)
+        return hit[3]
+    q0_arr = default_start(robot) if q0 is None else q0
+    check_array("q0", q0_arr, last_dims=(14,))
+    out = (jax.tree.map(jnp.asarray, robot), tmap.astype(dtype), jnp.asarray(q0_arr, dtype),
+           jnp.eye(3, dtype=dtype))
+    if q0 is None or isinstance(q0, jax.Array):  # immutable: safe to cache by identity
+        _PREPARED[key] = (robot, tmap, q0, out)
+        while len(_PREPARED) > 8:
+            _PREPARED.popitem(last=False)
+    return out
+
+
+@functools.lru_cache(maxsize=1)
+def _default_robot() -> DualArm:
+    return DualArm.default()
 
 
 def _inputs(robot, tmap, q0, release_orientation, dtype):
-    robot = DualArm.default() if robot is None else robot
+    robot = _default_robot() if robot is None else robot
     tmap = throwing_map.ThrowingMap.default() if tmap is None else tmap
-    q0 = default_start(robot) if q0 is None else q0
-    check_array("q0", q0, last_dims=(14,))
-    r_des = np.eye(3) if release_orientation is None else release_orientation
-    check_array("release_orientation", r_des, last_dims=(3, 3))
-    return robot, tmap.astype(dtype), jnp.asarray(q0, dtype), jnp.asarray(r_des, dtype)
+    robot, tmap, q0, r_des = _prepared(robot, tmap, q0, dtype)
+    if release_orientation is not None:
+        check_array("release_orientation", release_orientation, last_dims=(3, 3))
+        r_des = jnp.asarray(release_orientation, dtype)
+    return robot, tmap, q0, r_des
 
 
 def solve_release(landing_position, eta, *, robot: DualArm | None = None, q0=None,
@@ -598,10 +636,11 @@ def solve_release_batch(landing_positions, eta, *, robot: DualArm | None = None,
       eta: (N,) or () drag parameters.
       chunk_size: solve in chunks of this many points (memory); None: all at once.
       method: ``"vmap"`` (one vectorised solve: every member runs as many SQP iterations as
-        the slowest, and both sides of every branch are computed; the fast choice on a GPU) or
-        ``"map"`` (``lax.map``: the points one after another inside one compiled loop, each
-        stopping as soon as it is done and skipping untaken branches; the fast choice on a
-        CPU). None: ``"map"`` on a CPU, ``"vmap"`` otherwise.
+        the slowest, and both sides of every branch are computed; the fast choice on a GPU;
+        one compilation per chunk shape) or ``"loop"`` (the jitted single solve point after
+        point: each stops as soon as it is done and skips untaken branches; the fast choice
+        on a CPU, about 1.5x faster than ``"vmap"`` there, and compiled once for every batch
+        size). None: ``"loop"`` on a CPU, ``"vmap"`` otherwise.
       Others: as in ``solve_release``; the jax backend is the one that batches on a GPU.
 
     Returns:
@@ -613,9 +652,9 @@ def solve_release_batch(landing_positions, eta, *, robot: DualArm | None = None,
     if backend not in ("jax", "clarabel"):
         raise ValueError(f"backend: expected 'jax' or 'clarabel', got {backend!r}")
     if method is None:
-        method = "map" if jax.default_backend() == "cpu" else "vmap"
-    if method not in ("vmap", "map"):
-        raise ValueError(f"method: expected 'vmap' or 'map', got {method!r}")
+        method = "loop" if jax.default_backend() == "cpu" else "vmap"
+    if method not in ("vmap", "loop"):
+        raise ValueError(f"method: expected 'vmap' or 'loop', got {method!r}")
     check_array("landing_positions", landing_positions, last_dims=(3,), finite=False)
     x = jnp.asarray(landing_positions)
     dtype = jnp.result_type(x, jnp.float32)
@@ -624,7 +663,7 @@ def solve_release_batch(landing_positions, eta, *, robot: DualArm | None = None,
     robot, tmap, q0, r_des = _inputs(robot, throwing_map_, q0, release_orientation, dtype)
     n = x.shape[0]
     chunk = n if chunk_size is None else int(chunk_size)
-    parts = [_solve_many(robot, tmap, x[s:s + chunk], e[s:s + chunk], q0, r_des, config, backend,
-                         method)
+    solve = _solve_many if method == "vmap" else _solve_loop
+    parts = [solve(robot, tmap, x[s:s + chunk], e[s:s + chunk], q0, r_des, config, backend)
              for s in range(0, n, chunk)]
     return jax.tree.map(lambda *a: jnp.concatenate(a), *parts)

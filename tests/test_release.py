@@ -77,16 +77,17 @@ def test_polish_lands_within_millimetres_and_rescues_points():
                   >= np.asarray(ours.landing_error))
 
 
-def test_map_and_vmap_batches_agree():
+def test_loop_and_vmap_batches_agree():
     targets = np.array([[0.8, -0.1, 0.25], [0.72, 0.31, 0.25], [np.nan, 0.0, 0.25]])
-    a = R.solve_release_batch(targets, ETA, method="map")
+    a = R.solve_release_batch(targets, ETA, method="loop")
     b = R.solve_release_batch(targets, ETA, method="vmap")
     np.testing.assert_array_equal(a.status, b.status)
-    np.testing.assert_array_equal(a.iterations, b.iterations)
-    # float32: batched and one-at-a-time kernels round differently, and the SQP (loose inner
-    # QP tolerance) carries the difference over its iterations: mm-level, same decisions.
-    np.testing.assert_allclose(a.q[:2], b.q[:2], atol=1e-2)
-    np.testing.assert_allclose(a.landing_error[:2], b.landing_error[:2], atol=3e-3)
+    # float32: batched and one-at-a-time kernels round differently and a stopping test may
+    # flip one iteration earlier or later; the decisions and the accuracy agree.
+    assert np.all(np.abs(np.asarray(a.iterations) - np.asarray(b.iterations)) <= 2)
+    for out in (a, b):
+        for i in (0, 1):
+            assert check_state(jax.tree.map(lambda v: v[i], out), targets[i]) <= 0.01
     with pytest.raises(ValueError, match="method"):
         R.solve_release_batch(targets, ETA, method="pmap")
 

@@ -1,14 +1,14 @@
 # Release-state SQP (jaxtoss.release.ReleaseConfig; Algorithm 1). The QP settings of both levels
 # are the "qp" group (configs/qp/default.yaml).
-dt: 0.1                      # s, step length of Eq. 19
+dt: 0.15                     # s, step length of Eq. 19
 max_iterations: 60
 plateau_iterations: 5        # stop after this many iterations of negligible cost change
 plateau_tol: 0.01            # relative cost change counted as negligible
 landing_tol: 0.05            # m, accepted landing error under the exact free-flight model
 grasp_tol: 0.001             # largest accepted |J_c dq|_inf
 gamma: 0.8                   # feasibility vs minimum-velocity task (Eq. 29)
-kp: 4.0                      # Eq. 29 gains
-kd: 4.0
+kp: 6.0                      # Eq. 29 gains
+kd: 6.0
 kp_orientation: 10.0
 kd_orientation: 5.0
 w_position: 1.0              # bottom-level task weights (Eq. 22, 28)
@@ -19,7 +19,7 @@ pinv_damping: 0.01
 stop_at_first_feasible: true # the paper's rule, made precise (accurate_tol, patience)
 accurate_tol: 0.005          # m, a feasible candidate this accurate stops the loop at once
 patience: 6                  # iterations run on after the first feasible candidate
-polish_iterations: 3         # Gauss-Newton steps on the exact landing error (0: off)
+polish_iterations: 2         # Gauss-Newton steps on the exact landing error (0: off)
 polish_radius: 0.25          # m, candidates landing this close get polished
 polish_tol: 0.002            # m, candidates landing this close are left as they are
 polish_damping: 0.001        # proximal weight of a polish step
