@@ -310,18 +310,54 @@ class _Carry(NamedTuple):
     last: _Candidate  # the latest iterate's candidate
 
 
-def _top_level(gk, v_target, cfg: ReleaseConfig, dq_max, backend):
+# The rigid grasp fixes the relative twist of the two tools: J_c (12 x 14) has rank 6.
+_GRASP_RANK = 6
+
+
+class _GraspBasis(NamedTuple):
+    """One SVD of ``J_c`` per SQP iteration, shared by every QP of that iteration."""
+
+    null: jax.Array  # (14, 8) orthonormal basis of null(J_c): the motions that keep the grasp
+    u: jax.Array  # (12, 6) left singular vectors of the range
+    s_inv: jax.Array  # (6,) inverted singular values (0 below rtol * s_max)
+    v: jax.Array  # (14, 6) right singular vectors of the row space
+
+
+def _grasp_basis(jac_c, rtol=1e-4) -> _GraspBasis:
+    u, s, vt = jnp.linalg.svd(jac_c, full_matrices=True)
+    r = _GRASP_RANK
+    keep = s[:r] > rtol * s[0]
+    s_inv = jnp.where(keep, 1.0 / jnp.where(keep, s[:r], 1.0), 0.0)
+    return _GraspBasis(vt[r:].T, u[:, :r], s_inv, vt[:r].T)
+
+
+def _solve_grasped(P, q, basis: _GraspBasis, lower, upper, cfg: ReleaseConfig, backend,
+                   offset=None):
+    """``min 1/2 x'Px + q'x`` s.t. ``J_c x = J_c offset`` and ``lower <= x <= upper``.
+
+    The grasp equality is eliminated with the iteration's null-space basis,
+    ``x = offset + N z``, so every QP of an iteration shares one SVD and the solver sees 8
+    unknowns with 14 two-sided rows ``lower - offset <= N z <= upper - offset`` (an
+    equivalent problem: same optimum, no equality rows). Returns ``(x (14,), converged ())``,
+    ``x`` zero where the QP failed.
+    """
+    n_ = basis.null
+    off = jnp.zeros(n_.shape[0], n_.dtype) if offset is None else offset
+    prob = qp.make_qp(n_.T @ P @ n_, n_.T @ (P @ off + q), A_ineq=n_, l_ineq=lower - off,
+                      u_ineq=upper - off)
+    sol = qp.solve(prob, backend=backend, settings=cfg.qp)
+    return jnp.where(sol.converged, off + n_ @ sol.x, 0.0), sol.converged
+
+
+def _top_level(gk, basis, v_target, cfg: ReleaseConfig, dq_max, backend):
     """Eq. 20-21: the closest feasible release velocity to ``v_target``."""
     j_p, j_w = gk.jac_o[:3], gk.jac_o[3:]
     n = j_p.shape[1]
     p1, q1 = qp.least_squares(j_p, v_target)
     p2, q2 = qp.least_squares(j_w, jnp.zeros(3, j_p.dtype), jnp.full(3, cfg.w_angular, j_p.dtype))
-    prob = qp.make_qp(p1 + p2 + 2 * cfg.damping * jnp.eye(n, dtype=j_p.dtype), q1 + q2,
-                      A_eq=gk.jac_c, b_eq=jnp.zeros(gk.jac_c.shape[0], j_p.dtype),
-                      lower=-dq_max, upper=dq_max)
-    sol = qp.solve(prob, backend=backend, settings=cfg.qp)
-    dq_f = jnp.where(sol.converged, sol.x, 0.0)
-    return dq_f, j_p @ dq_f, sol.converged
+    dq_f, ok = _solve_grasped(p1 + p2 + 2 * cfg.damping * jnp.eye(n, dtype=j_p.dtype), q1 + q2,
+                              basis, -dq_max, dq_max, cfg, backend)
+    return dq_f, j_p @ dq_f, ok
 
 
 def _landing_error(position, velocity, eta, target):
@@ -339,7 +375,7 @@ def _ballistic_landing(position, velocity, height):
     return position[:2] + velocity[:2] * t
 
 
-def _polish(gk, dq0, target, eta, dq_max, cfg: ReleaseConfig, backend):
+def _polish(gk, basis, dq0, target, eta, dq_max, cfg: ReleaseConfig, backend):
     """Gauss-Newton on the exact landing error in joint-velocity space (beyond the paper).
 
     Each step linearises the landing point ``l(J_p dq)`` by forward-mode autodiff of the
@@ -373,12 +409,10 @@ def _polish(gk, dq0, target, eta, dq_max, cfg: ReleaseConfig, backend):
         p1, q1 = qp.least_squares(a, b, jnp.full(2, cfg.polish_weight, dtype))
         p2, q2 = qp.least_squares(j_w, jnp.zeros(3, dtype), jnp.full(3, cfg.w_angular, dtype))
         p3, q3 = qp.least_squares(jnp.eye(14, dtype=dtype), dq, jnp.full(14, mu, dtype))
-        prob = qp.make_qp(p1 + p2 + p3 + 2 * cfg.damping * jnp.eye(14, dtype=dtype),
-                          q1 + q2 + q3, A_eq=gk.jac_c, b_eq=jnp.zeros(12, dtype),
-                          lower=-dq_max, upper=dq_max)
-        sol = qp.solve(prob, backend=backend, settings=cfg.qp)
-        use = reached & sol.converged & jnp.all(jnp.isfinite(sol.x))
-        return (dq_best, err_best, jnp.where(use, sol.x, dq_best), mu), None
+        x, ok = _solve_grasped(p1 + p2 + p3 + 2 * cfg.damping * jnp.eye(14, dtype=dtype),
+                               q1 + q2 + q3, basis, -dq_max, dq_max, cfg, backend)
+        use = reached & ok & jnp.all(jnp.isfinite(x))
+        return (dq_best, err_best, jnp.where(use, x, dq_best), mu), None
 
     mu0 = jnp.asarray(cfg.polish_damping, dtype)
     (dq_best, err_best, dq_try, _), _ = jax.lax.scan(step, (dq0, inf, dq0, mu0), None,
@@ -406,12 +440,12 @@ def _release_kernel(robot, tmap, target, eta, q0, r_des, cfg: ReleaseConfig, bac
     def landing_error(position, velocity):
         return _landing_error(position, velocity, eta, target)
 
-    def polish(gk, dq0):
-        return _polish(gk, dq0, target, eta, dq_max, cfg, backend)
+    def polish(gk, basis, dq0):
+        return _polish(gk, basis, dq0, target, eta, dq_max, cfg, backend)
 
-    def candidate(gk, q, v_r):
+    def candidate(gk, basis, q, v_r):
         """Top level (Eq. 20-21), exact landing check and polish of the iterate at ``q``."""
-        dq_f, v_f, qp_ok = _top_level(gk, v_r, cfg, dq_max, backend)
+        dq_f, v_f, qp_ok = _top_level(gk, basis, v_r, cfg, dq_max, backend)
         p = gk.object_position
         gap = jnp.linalg.norm(_ballistic_landing(p, v_f, target[2])
                               - _ballistic_landing(p, v_r, target[2]))
@@ -420,13 +454,14 @@ def _release_kernel(robot, tmap, target, eta, q0, r_des, cfg: ReleaseConfig, bac
         dq_c, v_c = dq_f, v_f
         if cfg.polish_iterations:
             need = qp_ok & (err <= cfg.polish_radius) & (err > cfg.polish_tol)
-            dq_c, v_c, err = jax.lax.cond(need, polish, lambda *_: (dq_f, v_f, err), gk, dq_f)
+            dq_c, v_c, err = jax.lax.cond(need, polish, lambda *_: (dq_f, v_f, err), gk, basis,
+                                          dq_f)
         limits = jnp.all(q >= q_min - 1e-6) & jnp.all(q <= q_max + 1e-6)
         limits &= jnp.all(jnp.abs(dq_c) <= dq_max * (1 + 1e-5) + 1e-6)
         grasp = jnp.max(jnp.abs(gk.jac_c @ dq_c)) <= cfg.grasp_tol
         return _Candidate(q, dq_c, p, v_c, err, limits, grasp, qp_ok), v_f
 
-    def bottom_level(gk, gk_dot, q, dq, v_r, j_vr, dq_f, xdot_f):
+    def bottom_level(gk, gk_dot, basis, q, dq, v_r, j_vr, dq_f, xdot_f):
         """Task accelerations (Eq. 29), the bottom-level QP (Eq. 22-28) and the update (Eq. 19)."""
         j_p, j_w = gk.jac_o[:3], gk.jac_o[3:]
         xdot = j_p @ dq
@@ -450,22 +485,22 @@ def _release_kernel(robot, tmap, target, eta, q0, r_des, cfg: ReleaseConfig, bac
         use = jnp.maximum(lo, lo26) <= jnp.minimum(hi, hi26)
         lo = jnp.where(use, jnp.maximum(lo, lo26), lo)
         hi = jnp.where(use, jnp.minimum(hi, hi26), hi)
-        # J_c has rank 6 of 12 rows and Jdot_c dq need not lie in its range: project the
-        # right-hand side onto range(J_c) so that the equalities stay consistent.
+        # J_c has rank 6 of 12 rows and Jdot_c dq need not lie in its range: the equality
+        # J_c ddq = b_c (Eq. 23 + drift correction) is imposed on its projection onto
+        # range(J_c), through the particular solution pinv(J_c) b_c.
         b_c = -jdot_dq_c - gk.jac_c @ dq / dt
-        b_c = gk.jac_c @ (jnp.linalg.pinv(gk.jac_c, rtol=1e-4) @ b_c)
-        prob = qp.make_qp(p1 + p2 + 2 * cfg.damping * jnp.eye(14, dtype=dtype), q1 + q2,
-                          A_eq=gk.jac_c, b_eq=b_c, lower=lo, upper=hi)
-        sol = qp.solve(prob, backend=backend, settings=cfg.qp)
-        ddq = jnp.where(sol.converged, sol.x, 0.0)
-        q_new = jnp.where(sol.converged, base + dt**2 * ddq, q)
-        return q_new, jnp.where(sol.converged, dq + dt * ddq, dq), sol.converged
+        ddq_p = basis.v @ (basis.s_inv * (basis.u.T @ b_c))
+        ddq, ok = _solve_grasped(p1 + p2 + 2 * cfg.damping * jnp.eye(14, dtype=dtype), q1 + q2,
+                                 basis, lo, hi, cfg, backend, offset=ddq_p)
+        q_new = jnp.where(ok, base + dt**2 * ddq, q)
+        return q_new, jnp.where(ok, dq + dt * ddq, dq), ok
 
     def body(c: _Carry) -> _Carry:
         q, dq = c.q, c.dq
         gk, gk_dot = jax.jvp(model, (q,), (dq,))
         v_r, j_vr = tmap.predict_and_jacobian(target - gk.object_position, eta)
-        cand, xdot_f = candidate(gk, q, v_r)
+        basis = _grasp_basis(gk.jac_c)
+        cand, xdot_f = candidate(gk, basis, q, v_r)
         feasible = cand.qp_ok & cand.limits & cand.grasp & (cand.error <= cfg.landing_tol)
         score = (cand.error if cfg.stop_at_first_feasible
                  else jnp.linalg.norm(cand.velocity))
@@ -482,7 +517,7 @@ def _release_kernel(robot, tmap, target, eta, q0, r_des, cfg: ReleaseConfig, bac
             done |= (feasible & (cand.error <= cfg.accurate_tol)) | (found & (since >= cfg.patience))
         q_new, dq_new, ok2 = jax.lax.cond(
             done, lambda *a: (q, dq, jnp.ones((), bool)), bottom_level,
-            gk, gk_dot, q, dq, v_r, j_vr, cand.dq, xdot_f)
+            gk, gk_dot, basis, q, dq, v_r, j_vr, cand.dq, xdot_f)
         return _Carry(q_new, dq_new, c.it + 1, cost, plateau, done | ~ok2,
                       c.qp_failed | ~ok2 | ~cand.qp_ok, found, since,
                       jnp.where(better, score, c.best_score), best, cand)
@@ -498,7 +533,8 @@ def _release_kernel(robot, tmap, target, eta, q0, r_des, cfg: ReleaseConfig, bac
 
     # The returned state: the best feasible candidate seen, else the last one.
     out = jax.tree.map(lambda a, b: jnp.where(c.found, a, b), c.best, c.last)
-    err = jnp.where(jnp.isinf(out.error), landing_error(out.position, out.velocity), out.error)
+    err = jax.lax.cond(jnp.isinf(out.error), landing_error, lambda *_: out.error,
+                       out.position, out.velocity)  # a candidate the gate skipped
     in_domain = tmap.in_domain(target - out.position, eta)
     feasible = out.qp_ok & out.limits & out.grasp & (err <= cfg.landing_tol)
     s = ReleaseStatus
