@@ -34,29 +34,6 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 
-def link_points(arm, q) -> np.ndarray:
-    """(10, 3) points of one arm's link polyline in the world frame: base, joints 1-7, flange,
-    pad (tool point). Follows ``jaxtoss.robot.arm.chain_kinematics``: joint i's frame is
-    ``T_{i-1} [R_i Rz(q_i) | t_i]``.
-
-    Args:
-      arm: a ``jaxtoss.robot.Arm``.
-      q: (7,) joint angles of that arm.
-    """
-    rot = np.asarray(arm.base_rotation, float)
-    pos = np.asarray(arm.base_position, float)
-    points = [pos]
-    for t_i, r_i, q_i in zip(np.asarray(arm.joint_translation, float),
-                             np.asarray(arm.joint_rotation, float), np.asarray(q, float)):
-        c, s = np.cos(q_i), np.sin(q_i)
-        pos = pos + rot @ t_i
-        rot = rot @ r_i @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        points.append(pos)
-    flange = pos + rot @ np.asarray(arm.flange_translation, float)
-    tool = flange + float(arm.tool_length) * rot[:, 2]
-    return np.stack(points + [flange, tool])
-
-
 def flight_path(position, velocity, eta, landing_height, n=60):
     """(n, 3) object flight from the release to the landing plane (1 s if it never lands)."""
     from jaxtoss import projectile
@@ -138,7 +115,8 @@ def plot_configurations(robot, states, targets, eta, path, *, tolerance_radius=0
     colors = plt.get_cmap("tab10")
     for k, (s, target) in enumerate(zip(states, targets, strict=True)):
         c = colors(k % 10)
-        arms = [link_points(arm, s.q[7 * i:7 * i + 7]) for i, arm in enumerate(robot.arms)]
+        arms = [np.asarray(arm.link_points(s.q[7 * i:7 * i + 7]))
+                for i, arm in enumerate(robot.arms)]
         fl = flight_path(s.position, s.velocity, eta, target[2])
         ring = _circle(target, tolerance_radius)
         arrow = 0.25 * np.asarray(s.velocity)  # drawn as the displacement in 0.25 s

@@ -1,4 +1,4 @@
-"""Fig. 10-11 app (experiments/release_figures.py): link geometry and plotting helpers."""
+"""Fig. 10-11 app (experiments/release_figures.py): plotting helpers and table."""
 
 import importlib.util
 import pathlib
@@ -19,23 +19,6 @@ def app():
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
-
-
-def test_link_points_follow_the_kinematics(app):
-    robot = DualArm.default()
-    q = np.asarray(R.default_start(robot))
-    rot, tools = robot.tool_poses(q)
-    for i, arm in enumerate(robot.arms):
-        pts = app.link_points(arm, q[7 * i:7 * i + 7])
-        assert pts.shape == (10, 3)
-        np.testing.assert_allclose(pts[0], arm.base_position)
-        np.testing.assert_allclose(pts[-1], tools[i], atol=1e-5)  # the pad point
-        r_f, p_f = arm.flange_pose(q[7 * i:7 * i + 7])  # base frame; bases face +x
-        np.testing.assert_allclose(pts[-2], np.asarray(arm.base_position) + p_f, atol=1e-5)
-        # Joints 1 and 2 sit on the base's z axis whatever q is (setup.md joint origins).
-        z2 = float(np.sum(np.asarray(arm.joint_translation)[:2, 2]))
-        np.testing.assert_allclose(pts[2], np.asarray(arm.base_position) + [0, 0, z2],
-                                   atol=1e-12)
 
 
 def test_figures_and_table_for_two_states(app, tmp_path):

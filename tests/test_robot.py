@@ -379,3 +379,20 @@ def test_mjcf_missing_or_corrupt_file(tmp_path):
         load_arm_mjcf(tilted)
     with pytest.raises(FileNotFoundError, match="iiwa99.xml"):
         asset_path("iiwa99.xml")
+
+
+def test_link_points_follow_the_kinematics():
+    robot = DualArm.default()
+    q = np.random.default_rng(5).uniform(-1.0, 1.0, 14)
+    _, tools = robot.tool_poses(q)
+    for i, arm in enumerate(robot.arms):
+        qi = q[7 * i:7 * i + 7]
+        pts = np.asarray(arm.link_points(qi))
+        assert pts.shape == (10, 3)
+        np.testing.assert_allclose(pts[0], arm.base_position, atol=1e-6)
+        np.testing.assert_allclose(pts[-1], tools[i], atol=1e-5)  # the pad point
+        _, p_f = arm.flange_pose(qi)  # base frame; the bases face +x
+        np.testing.assert_allclose(pts[-2], np.asarray(arm.base_position) + p_f, atol=1e-5)
+        # Joints 1 and 2 sit on the base's z axis whatever q is (setup.md joint origins).
+        z2 = float(np.sum(np.asarray(arm.joint_translation)[:2, 2]))
+        np.testing.assert_allclose(pts[2], np.asarray(arm.base_position) + [0, 0, z2], atol=1e-6)

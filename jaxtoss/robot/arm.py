@@ -230,6 +230,17 @@ class Arm:
         """
         return _tool_kinematics_jit(self, _check_q(q, "q", 7)).jacobian
 
+    def link_points(self, q) -> jax.Array:
+        """Points of the arm's link polyline in the world frame (for drawing).
+
+        Args:
+          q: (7,) joint angles.
+
+        Returns:
+          (10, 3): base, joints 1-7 (frame origins), flange, tool point.
+        """
+        return _link_points_jit(self, _check_q(q, "q", 7))
+
 
 jax.tree_util.register_dataclass(
     Arm,
@@ -401,6 +412,23 @@ _tool_kinematics_jit = jax.jit(tool_kinematics)
 
 
 # -- eager checks ------------------------------------------------------------------------------
+
+
+@jax.jit
+def _link_points_jit(arm: Arm, q):
+    dtype = _float_dtype(q)
+    rot = jnp.asarray(arm.base_rotation, dtype)
+    pos = jnp.asarray(arm.base_position, dtype)
+    points = [pos]
+    for i in range(7):  # joint i's frame is T_{i-1} [R_i Rz(q_i) | t_i]
+        c, s = jnp.cos(q[i]), jnp.sin(q[i])
+        rz = jnp.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], dtype)
+        pos = pos + rot @ jnp.asarray(arm.joint_translation[i], dtype)
+        rot = rot @ jnp.asarray(arm.joint_rotation[i], dtype) @ rz
+        points.append(pos)
+    flange = pos + rot @ jnp.asarray(arm.flange_translation, dtype)
+    tool = flange + jnp.asarray(arm.tool_length, dtype) * rot[:, 2]
+    return jnp.stack(points + [flange, tool])
 
 
 def _check_q(q, name: str, n: int):
