@@ -1,0 +1,765 @@
+"""Tossable workspace of the dual-arm robot (Sec. 5, Eq. 30, Fig. 12-13).
+
+The tossable workspace is the set of landing positions the robot can throw the object to. As in
+the paper it is learned in three steps:
+
+1. **Sampling** (``sample_points``): positions uniform in volume in the spherical sector of
+   radius 0.2-1.75 m within ``pi/3`` of +x about the dual-arm frame's origin (the midpoint of
+   the two bases, setup.md), the paper's 1e5-point dataset. The paper samples the whole cone,
+   whose z extends to +-1.52 m; we keep its cone and drop the slab below the floor
+   (``z < -0.75`` m: the bases stand on a 0.75 m table, setup.md), where nothing can land.
+   The cut is ``z_range`` (configurable; ``(None, None)`` is the paper's full cone). Sampling
+   is by blocks of ``BLOCK`` points with their own seeds, so the first ``n`` points are the
+   same for every larger ``n``: a larger run reuses every labelled chunk of a smaller one.
+2. **Labelling** (``label``): each point is labelled feasible when the release-state solver
+   (Algorithm 1, Eq. 23; ``jaxtoss.release.solve_release_batch``) finds a feasible release
+   state that lands on it. ``label`` works in chunks, prints progress (rate, time to go), and
+   writes each chunk to its own file named by a digest of its points, eta and a description
+   of the solver (``tag``: the app puts its settings and source files in it), so an interrupted run resumes, and a rerun with a larger ``n`` (same
+   seed and chunk size) only labels the new points. Any callable with the signature of
+   ``solve_release_batch`` can replace the solver (tests use a cheap stand-in).
+3. **Model** (``fit_workspace``): a GMM of the feasible points, K chosen by BIC among the
+   candidates (the paper found 13), EM initialised by k-means (``jaxtoss.mixture``). A
+   position ``x`` is tossable when its likelihood (Eq. 30)
+
+       P(x | M_toss) = sum_k pi_k N(x | mu_k, Sigma_k)
+
+   is at least ``delta_toss``, chosen so that ``pass_fraction`` of the feasible training
+   points pass. The paper takes 99 % (and got ``delta_toss = 0.15``); our default is 99.5 %
+   (``PASS_FRACTION``), which brings the recall on *held-out* labels to 0.99.
+
+Scaling of the likelihood: ``likelihood`` is Eq. 30 itself, the mixture's probability density
+in 1/m^3 (it integrates to 1 over space). Its level is about one over the volume of the
+tossable region, so a value of ``delta`` depends on that volume (the robot, the object, the
+sampled domain) and compares with the paper's 0.15 only through that volume. For a scale-free
+comparison the training metadata (``info``) also records ``delta / max`` with ``max`` the
+largest likelihood over the feasible training points.
+
+Held-out validation (``evaluate``, ``roc_curve``): recall (feasible points predicted
+tossable), precision (predicted tossable points that are feasible), and the ROC curve and
+its area over all thresholds, against solver labels the model was not fitted to.
+
+Another object: the workspace depends on eta (Eq. 8) through the release-state solver. We keep
+**one model per eta**: ``TossableWorkspace`` stores the eta it was trained for (``.eta``,
+``check_eta``), ``TossableWorkspace.default()`` is the paper's box (0.26 m, 1.9 kg, c_D 1.05:
+``BOX_ETA`` = 0.0224 1/m), and a model for another object is trained by
+``experiments/make_workspace.py eta=...`` (or ``object.mass=...``) and read with ``load``.
+Reasons: the interception queries one object at a time; a 4-D GMM over ``(x, eta)`` would need
+a labelled dataset per eta value anyway, and many more components than the 3-D one (20-30 on
+1e5 labels, docs/workspace.md); and the 3-D likelihood is the paper's Eq. 30 with its
+threshold.
+
+Queries (``likelihood``, ``log_likelihood``, ``is_tossable``) take ``(..., 3)`` positions (world
+frame, m), are batched over the leading dimensions, and work under ``jax.jit``/``jax.vmap`` (the
+workspace is a pytree). Shapes are checked eagerly (``ValueError``); values are not: a
+non-finite position (or one so far away that its quadratic forms overflow) has likelihood 0,
+log-likelihood ``-inf`` and is not tossable (never NaN). A query is an unrolled evaluation of
+the K whitened quadratic forms (lower-triangular whitening factors precomputed by Cholesky) and
+a log-sum-exp, elementwise code that XLA fuses: no GEMM (no TF32 rounding on GPUs).
+
+References:
+  M. Bombile, A. Billard, "Bimanual dynamic grabbing and tossing of objects onto a moving
+  target", Sec. 5 (Eq. 23 for the labels, Eq. 30 and the threshold delta_toss, Fig. 12-13).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import math
+import os
+import pathlib
+import time
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxtoss import mixture
+from jaxtoss._checks import check_array, check_range, is_traced
+from jaxtoss.resources import asset_path
+from jaxtoss.shooting import sample_sector
+
+__all__ = [
+    "BOX_ETA",
+    "REACH",
+    "HALF_ANGLE",
+    "CENTER",
+    "Z_RANGE",
+    "PASS_FRACTION",
+    "N_COMPONENTS",
+    "BLOCK",
+    "LabelledSet",
+    "TossableWorkspace",
+    "sample_points",
+    "label",
+    "split",
+    "save_labels",
+    "load_labels",
+    "threshold_for",
+    "fit_workspace",
+    "roc_curve",
+    "evaluate",
+]
+
+BOX_ETA = 1.2 * 1.05 * 0.26**2 / (2.0 * 1.9)
+"""eta of the paper's box (Eq. 8): rho_air 1.2 kg/m^3, c_D 1.05, A = 0.26^2 m^2, m = 1.9 kg."""
+
+REACH = (0.2, 1.75)
+"""Radius range of the sampled sector (m), Sec. 5."""
+
+HALF_ANGLE = math.pi / 3
+"""Half-angle of the sampled cone about +x (rad), Sec. 5."""
+
+CENTER = (0.0, 0.0, 0.0)
+"""Apex of the sector: the dual-arm frame's origin, midway between the bases (setup.md)."""
+
+Z_RANGE = (-0.75, None)
+"""Kept z range (m): above the floor (setup.md); None: no cut on that side."""
+
+PASS_FRACTION = 0.995
+"""Fraction of the feasible training points whose likelihood must reach delta. The paper's
+rule is 0.99 on the training points; on held-out labels that gives a recall of 0.988 (1e5
+points, docs/workspace.md), short of the 0.99 asked of it, so we keep a margin of 0.5 %."""
+
+N_COMPONENTS = (8, 12, 13, 16, 20, 24, 28, 32, 40)
+"""K candidates of the BIC sweep (the paper's choice, 13, among them)."""
+
+BLOCK = 4096
+"""Points per independently seeded sampling block (prefix-stable sampling)."""
+
+_FORMAT = "jaxtoss.workspace"
+_VERSION = 1
+_LABEL_FIELDS = ("feasible", "status", "landing_error", "iterations")
+
+
+def _read_npz(path, keys: Sequence[str], what: str) -> dict[str, np.ndarray]:
+    """The arrays ``keys`` of an ``.npz`` file; errors name the file and say what is wrong.
+
+    Raises:
+      FileNotFoundError: no such file.
+      ValueError: not a readable ``.npz`` or a key is missing.
+    """
+    path = pathlib.Path(path)
+    name = str(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} file {name!r} not found")
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            missing = [k for k in keys if k not in f.files]
+            if missing:
+                raise ValueError(f"{what} file {name!r}: missing key(s) {missing} "
+                                 f"(has {sorted(f.files)})")
+            return {k: np.asarray(f[k]) for k in keys}
+    except ValueError as err:
+        if name in str(err):
+            raise
+        raise ValueError(f"{what} file {name!r}: not a readable .npz ({err})") from err
+    except (OSError, EOFError) as err:
+        raise ValueError(f"{what} file {name!r}: not a readable .npz ({err})") from err
+
+
+# --------------------------------------------------------------------------------------------
+# Sampling and labelling (the dataset of Sec. 5, Fig. 12)
+
+
+def sample_points(n: int, *, reach=REACH, half_angle: float = HALF_ANGLE, center=CENTER,
+                  z_range=Z_RANGE, seed: int = 0) -> np.ndarray:
+    """Positions uniform in volume in the sector of Sec. 5 (world frame).
+
+    Points are drawn in blocks of ``BLOCK``; block ``b`` uses the generator
+    ``numpy.random.default_rng([seed, b])`` and ``shooting.sample_sector(radial="volume")``,
+    rejecting points outside ``z_range``. The first ``n`` points are therefore the same for
+    every larger ``n``.
+
+    Args:
+      n: number of points.
+      reach: ``(low, high)`` distance from ``center`` (m).
+      half_angle: cone half-angle about +x (rad).
+      center: (3,) apex of the sector (m).
+      z_range: ``(low, high)`` kept world z (m); either may be None (no cut).
+      seed: integer seed.
+
+    Returns:
+      (n, 3) float64 positions.
+
+    Raises:
+      ValueError: negative ``n``, bad ``reach``/``half_angle``/``center``, or a ``z_range``
+        that leaves no point of the sector.
+    """
+    if not (isinstance(n, int | np.integer) and n >= 0):
+        raise ValueError(f"n: need an int >= 0, got {n!r}")
+    lo, hi = (float(a) for a in reach)
+    if not 0 <= lo < hi:
+        raise ValueError(f"reach: need 0 <= low < high, got {reach!r}")
+    check_range("half_angle", half_angle, 0.0, math.pi)
+    check_array("center", center, last_dims=(3,))
+    c = np.asarray(center, float).reshape(3)
+    z_lo = -math.inf if z_range[0] is None else float(z_range[0])
+    z_hi = math.inf if z_range[1] is None else float(z_range[1])
+    sector_z = hi * (1.0 if half_angle >= math.pi / 2 else math.sin(half_angle))
+    if not (z_lo < z_hi and z_lo < c[2] + sector_z and z_hi > c[2] - sector_z):
+        raise ValueError(f"z_range: {z_range!r} leaves no point of the sector "
+                         f"(z in [{c[2] - sector_z:.3g}, {c[2] + sector_z:.3g}])")
+    blocks = []
+    for b in range(-(-int(n) // BLOCK)):
+        rng = np.random.default_rng([int(seed), b])
+        kept, count = [], 0
+        while count < BLOCK:
+            x = sample_sector(BLOCK, (lo, hi), half_angle, radial="volume", seed=rng) + c
+            x = x[(x[:, 2] >= z_lo) & (x[:, 2] <= z_hi)]
+            kept.append(x)
+            count += len(x)
+        blocks.append(np.concatenate(kept)[:BLOCK])
+    return np.concatenate(blocks)[:n] if blocks else np.zeros((0, 3))
+
+
+class LabelledSet(NamedTuple):
+    """Solver labels of sampled positions (the dataset of Fig. 12).
+
+    Attributes:
+      points: (N, 3) positions (world frame, m).
+      eta: () drag parameter of the object (1/m).
+      feasible: (N,) bool, a feasible release state lands on the point.
+      status: (N,) int32 ``jaxtoss.release.ReleaseStatus``.
+      landing_error: (N,) landing error of the solver's release (m).
+      iterations: (N,) int32 SQP iterations.
+      heldout: (N,) bool, the held-out validation split (all False before ``split``).
+      seconds: () wall time spent labelling, summed over the chunks (first includes compile).
+    """
+
+    points: np.ndarray
+    eta: float
+    feasible: np.ndarray
+    status: np.ndarray
+    landing_error: np.ndarray
+    iterations: np.ndarray
+    heldout: np.ndarray
+    seconds: float
+
+
+def _chunk_digest(points: np.ndarray, eta: float, tag: str) -> str:
+    h = hashlib.sha1(np.ascontiguousarray(points, np.float64).tobytes())
+    h.update(f"|{float(eta)!r}|{tag}".encode())
+    return h.hexdigest()[:16]
+
+
+def _read_chunk(path: pathlib.Path, n: int):
+    """The label arrays and seconds of a chunk file, or None when unreadable or inconsistent."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            out = {k: np.asarray(f[k]) for k in _LABEL_FIELDS + ("seconds",)}
+    except (OSError, ValueError, KeyError, EOFError):
+        return None
+    if any(out[k].shape != (n,) for k in _LABEL_FIELDS):
+        return None
+    return out
+
+
+def label(points, eta: float, *, chunk_size: int = 256, out_dir=None, tag: str = "",
+          labeller: Callable | None = None, progress: Callable[[str], None] | None = print,
+          ) -> LabelledSet:
+    """Label positions with the release-state solver, in resumable chunks (Sec. 5).
+
+    Every chunk of ``chunk_size`` points is solved by one call of ``labeller`` (the last chunk
+    is padded to ``chunk_size`` by repeating its first point, so that a jitted solver compiles
+    once). With ``out_dir``, a chunk is written to ``out_dir/chunk_<digest>.npz`` as soon as
+    it is done, the digest covering the chunk's points, ``eta`` and ``tag``; an existing
+    readable file with that name is reused instead of solving again.
+
+    Args:
+      points: (N, 3) positions (world frame, m), e.g. from ``sample_points``.
+      eta: () drag parameter of the object (1/m).
+      chunk_size: points per labeller call.
+      out_dir: folder of the chunk files; None: nothing written, nothing reused.
+      tag: text describing the labeller's settings (solver config, backend, dtype); chunk
+        files are reused only when it matches.
+      labeller: ``f(points (n, 3), eta) -> obj`` with attributes ``feasible``, ``status``,
+        ``landing_error``, ``iterations`` of shape (n,) (a ``ReleaseState`` qualifies);
+        default ``jaxtoss.release.solve_release_batch`` with its defaults.
+      progress: called with one line per chunk (rate in points/s, time to go); None: silent.
+
+    Returns:
+      ``LabelledSet`` with ``heldout`` all False.
+
+    Raises:
+      ValueError: eagerly, wrong shapes, non-finite points or eta, ``chunk_size < 1``.
+    """
+    check_array("points", points, last_dims=(3,))
+    check_array("eta", eta)
+    x = np.asarray(points, float).reshape(-1, 3)
+    if not (isinstance(chunk_size, int | np.integer) and chunk_size >= 1):
+        raise ValueError(f"chunk_size: need an int >= 1, got {chunk_size!r}")
+    if labeller is None:
+        from jaxtoss.release import solve_release_batch as labeller
+    say = progress or (lambda _: None)
+    folder = None if out_dir is None else pathlib.Path(out_dir)
+    if folder is not None:
+        folder.mkdir(parents=True, exist_ok=True)
+    n, chunk = len(x), int(chunk_size)
+    n_chunks = -(-n // chunk)
+    parts = {k: [] for k in _LABEL_FIELDS}
+    seconds, done = 0.0, 0
+    runs = []  # (points, seconds) of every chunk solved in this call
+    dtype = np.float64 if jax.config.jax_enable_x64 else np.float32
+    for i, s in enumerate(range(0, n, chunk)):
+        pts = x[s:s + chunk]
+        m = len(pts)
+        path = None if folder is None else folder / f"chunk_{_chunk_digest(pts, eta, tag)}.npz"
+        got = None if path is None or not path.is_file() else _read_chunk(path, m)
+        fresh = got is None
+        if not fresh:
+            say(f"[{i + 1}/{n_chunks}] reusing {path.name}")
+        else:
+            padded = np.concatenate([pts, np.repeat(pts[:1], chunk - m, axis=0)])
+            t0 = time.perf_counter()
+            res = labeller(padded.astype(dtype), eta)
+            got = {k: np.asarray(getattr(res, k))[:m] for k in _LABEL_FIELDS}
+            got["seconds"] = np.asarray(time.perf_counter() - t0)
+            runs.append((m, float(got["seconds"])))
+            if path is not None:
+                tmp = path.with_name(path.stem + ".tmp.npz")
+                np.savez(tmp, points=pts, eta=float(eta), tag=tag, **got)
+                os.replace(tmp, path)
+        for k in _LABEL_FIELDS:
+            parts[k].append(got[k])
+        seconds += float(got["seconds"])
+        done += m
+        if fresh:
+            # Rate without the first solved chunk (it includes compilation) once there are more.
+            steady = runs[1:] or runs
+            rate = sum(r[0] for r in steady) / max(sum(r[1] for r in steady), 1e-12)
+            feas = float(np.mean(np.concatenate(parts["feasible"])))
+            say(f"[{i + 1}/{n_chunks}] {done}/{n} points, {rate:.1f} points/s, "
+                f"to go {(n - done) / rate:,.0f} s, feasible so far {feas:.3f}")
+    arrays = {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in parts.items()}
+    return LabelledSet(
+        points=x, eta=float(eta), feasible=arrays["feasible"].astype(bool),
+        status=arrays["status"].astype(np.int32), landing_error=arrays["landing_error"],
+        iterations=arrays["iterations"].astype(np.int32), heldout=np.zeros(n, bool),
+        seconds=seconds)
+
+
+def split(data: LabelledSet, heldout_fraction: float, seed: int = 0) -> LabelledSet:
+    """Mark a random ``heldout_fraction`` of the points as held out (validation split).
+
+    Args:
+      data: the labelled set.
+      heldout_fraction: in [0, 1).
+      seed: numpy seed of the permutation.
+
+    Returns:
+      ``data`` with ``heldout`` (N,) set.
+    """
+    check_range("heldout_fraction", heldout_fraction, 0.0, 1.0 - 1e-12)
+    n = len(data.points)
+    pick = np.random.default_rng(seed).permutation(n)[:int(round(heldout_fraction * n))]
+    heldout = np.zeros(n, bool)
+    heldout[pick] = True
+    return data._replace(heldout=heldout)
+
+
+def save_labels(path, data: LabelledSet, info: dict | None = None) -> pathlib.Path:
+    """Write a labelled set to ``.npz`` (its fields plus ``info`` as JSON). Returns the path."""
+    path = pathlib.Path(path)
+    if path.suffix != ".npz":
+        path = path.with_name(path.name + ".npz")
+    np.savez(path, **{k: np.asarray(v) for k, v in data._asdict().items()},
+             info=np.asarray(json.dumps(info or {})))
+    return path
+
+
+def load_labels(path) -> tuple[LabelledSet, dict]:
+    """Read a labelled set written by ``save_labels``.
+
+    Returns:
+      ``(LabelledSet, info dict)``.
+
+    Raises:
+      FileNotFoundError: the file does not exist (the message names it).
+      ValueError: unreadable, missing fields or inconsistent shapes (the message names it).
+    """
+    path = pathlib.Path(path)
+    raw = _read_npz(path, LabelledSet._fields + ("info",), "labelled-set")
+    try:
+        info = json.loads(str(raw.pop("info")))
+    except ValueError as err:
+        raise ValueError(f"labelled-set file {str(path)!r}: bad info entry ({err})") from err
+    n = raw["points"].shape[0] if raw["points"].ndim else -1
+    if raw["points"].shape != (n, 3) or any(
+            raw[k].shape != (n,) for k in _LABEL_FIELDS + ("heldout",)):
+        raise ValueError(f"labelled-set file {str(path)!r}: inconsistent shapes "
+                         f"{ {k: v.shape for k, v in raw.items()} }")
+    data = LabelledSet(points=raw["points"], eta=float(raw["eta"]),
+                       feasible=raw["feasible"].astype(bool), status=raw["status"],
+                       landing_error=raw["landing_error"], iterations=raw["iterations"],
+                       heldout=raw["heldout"].astype(bool), seconds=float(raw["seconds"]))
+    return data, info
+
+
+# --------------------------------------------------------------------------------------------
+# The model (Eq. 30 and delta_toss)
+
+
+@jax.tree_util.register_static
+class _Text(str):
+    """A string carried as static pytree metadata (hashable; no leaves)."""
+
+
+class TossableWorkspace(NamedTuple):
+    """The learned tossable workspace of one object (a pytree; build with ``from_gmm``).
+
+    Attributes:
+      gmm: ``mixture.GMM`` of the feasible positions: weights (K,), means (K, 3),
+        covariances (K, 3, 3), world frame (m).
+      factors: ``mixture.CholeskyMixture`` of ``gmm`` (log normalisers (K,), means (K, 3),
+        lower-triangular whitening factors (K, 3, 3)), precomputed for the queries.
+      threshold: () ``delta_toss``, the likelihood (1/m^3) a tossable position reaches.
+      eta: () drag parameter of the object the workspace was trained for (1/m).
+      info_json: static JSON text: training configuration, dataset size, timings and
+        held-out metrics.
+    """
+
+    gmm: mixture.GMM
+    factors: mixture.CholeskyMixture
+    threshold: jax.Array
+    eta: jax.Array
+    info_json: _Text = _Text("{}")
+
+    # ---- construction and files ------------------------------------------------------------
+
+    @classmethod
+    def from_gmm(cls, gmm: mixture.GMM, threshold, eta, info: dict | None = None,
+                 ) -> TossableWorkspace:
+        """A workspace from a 3-D GMM, a threshold (1/m^3) and the object's eta (1/m).
+
+        Raises:
+          ValueError: the GMM is not 3-D, or ``threshold`` is not positive and finite, or
+            ``eta`` is negative or not finite.
+        """
+        gmm = mixture.GMM(*(jnp.asarray(a) for a in gmm))
+        if gmm.means.ndim != 2 or gmm.means.shape[-1] != 3:
+            raise ValueError(f"gmm: need means of shape (K, 3), got {gmm.means.shape}")
+        for name, value, low in (("threshold", threshold, 1e-300), ("eta", eta, 0.0)):
+            if not is_traced(value):
+                check_array(name, value)
+                check_range(name, value, low, math.inf)
+        dtype = gmm.means.dtype
+        return cls(gmm, mixture.factorize(gmm), jnp.asarray(threshold, dtype),
+                   jnp.asarray(eta, dtype), _Text(json.dumps(info or {}, sort_keys=True)))
+
+    @classmethod
+    def default(cls) -> TossableWorkspace:
+        """The model shipped in ``assets/tossable_workspace.npz``: the paper's box,
+        eta = ``BOX_ETA`` (cached; float64 under x64)."""
+        return _default(bool(jax.config.jax_enable_x64))
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> TossableWorkspace:
+        """Read a workspace written by ``save``.
+
+        Raises:
+          FileNotFoundError: the file does not exist (the message names it).
+          ValueError: not a readable ``.npz``, not a workspace file, missing or malformed
+            entries, or an invalid GMM; the message names the file and what is wrong.
+        """
+        path = pathlib.Path(path)
+        name = str(path)
+        raw = _read_npz(path, ("meta", "threshold", "eta"), "tossable-workspace")
+        meta_text, threshold, eta = str(raw["meta"]), raw["threshold"], raw["eta"]
+        try:
+            meta = json.loads(meta_text)
+            if meta.get("format") != _FORMAT:
+                raise ValueError(f"format is {meta.get('format')!r}, expected {_FORMAT!r}")
+            info = meta.get("info", {})
+        except (ValueError, AttributeError) as err:
+            raise ValueError(f"tossable-workspace file {name!r}: bad meta entry "
+                             f"({err!r})") from err
+        if threshold.shape != () or not (np.isfinite(threshold) and threshold > 0):
+            raise ValueError(f"tossable-workspace file {name!r}: threshold must be one "
+                             f"positive finite value, got {threshold!r}")
+        if eta.shape != () or not (np.isfinite(eta) and eta >= 0):
+            raise ValueError(f"tossable-workspace file {name!r}: eta must be one finite "
+                             f"value >= 0, got {eta!r}")
+        gmm = mixture.load(path)  # validates the GMM; its errors name the file
+        if gmm.means.shape[-1] != 3:
+            raise ValueError(f"tossable-workspace file {name!r}: GMM has D = "
+                             f"{gmm.means.shape[-1]}, need 3")
+        return cls.from_gmm(gmm, threshold, eta, info)
+
+    def save(self, path: str | os.PathLike) -> pathlib.Path:
+        """Write to ``.npz`` (GMM, threshold, eta, info as JSON). Returns the path."""
+        path = pathlib.Path(path)
+        if path.suffix != ".npz":
+            path = path.with_name(path.name + ".npz")
+        meta = {"format": _FORMAT, "version": _VERSION, "info": self.info}
+        np.savez(path, weights=np.asarray(self.gmm.weights), means=np.asarray(self.gmm.means),
+                 covariances=np.asarray(self.gmm.covariances),
+                 threshold=np.asarray(self.threshold), eta=np.asarray(self.eta),
+                 meta=np.asarray(json.dumps(meta, sort_keys=True)))
+        return path
+
+    def astype(self, dtype) -> TossableWorkspace:
+        """The same workspace with every array cast to ``dtype``."""
+        return jax.tree.map(lambda a: jnp.asarray(a, dtype), self)
+
+    # ---- properties ------------------------------------------------------------------------
+
+    @property
+    def info(self) -> dict:
+        """Training configuration, timings and held-out metrics (parsed ``info_json``)."""
+        return json.loads(self.info_json)
+
+    @property
+    def n_components(self) -> int:
+        """Number of Gaussian components K."""
+        return int(self.gmm.weights.shape[0])
+
+    @property
+    def dtype(self):
+        """Floating dtype of the parameters."""
+        return self.gmm.means.dtype
+
+    def check_eta(self, eta, rtol: float = 1e-2) -> None:
+        """Raise ``ValueError`` when ``eta`` is not the object this workspace was trained for
+        (relative tolerance ``rtol``); eager only (a no-op on traced values)."""
+        if is_traced(eta, self.eta):
+            return
+        mine = float(self.eta)
+        if not abs(float(eta) - mine) <= rtol * max(abs(mine), 1e-12):
+            raise ValueError(f"eta: this tossable workspace was trained for eta = {mine:.6g} "
+                             f"1/m, got {float(eta):.6g}; train one for this object with "
+                             f"experiments/make_workspace.py eta={float(eta):.6g}")
+
+    # ---- queries ---------------------------------------------------------------------------
+
+    def log_likelihood(self, x) -> jax.Array:
+        """Log of Eq. 30, ``log sum_k pi_k N(x | mu_k, Sigma_k)``.
+
+        Args:
+          x: (..., 3) positions (world frame, m).
+
+        Returns:
+          (...,) log-density (log 1/m^3); ``-inf`` where ``x`` is not finite.
+
+        Raises:
+          ValueError: eagerly, when the last dimension of ``x`` is not 3.
+        """
+        x, batch = _flat(x)
+        return _log_likelihood_flat(self, x).reshape(batch)
+
+    def likelihood(self, x) -> jax.Array:
+        """Eq. 30, the mixture density ``P(x | M_toss)`` (1/m^3); 0 where ``x`` is not finite.
+
+        Args:
+          x: (..., 3) positions (world frame, m).
+
+        Returns:
+          (...,) density.
+        """
+        x, batch = _flat(x)
+        return jnp.exp(_log_likelihood_flat(self, x)).reshape(batch)
+
+    def is_tossable(self, x) -> jax.Array:
+        """Whether ``P(x | M_toss) >= delta_toss`` (Sec. 5); False where ``x`` is not finite.
+
+        Args:
+          x: (..., 3) positions (world frame, m).
+
+        Returns:
+          (...,) bool.
+        """
+        x, batch = _flat(x)
+        return _is_tossable_flat(self, x).reshape(batch)
+
+
+def _flat(x):
+    """(..., 3) -> ((n, 3) floating array, batch shape); eager shape check."""
+    check_array("x", x, last_dims=(3,), finite=False)
+    x = jnp.asarray(x)
+    if not jnp.issubdtype(x.dtype, jnp.floating):
+        x = x.astype(jnp.result_type(float))
+    return x.reshape(-1, 3), x.shape[:-1]
+
+
+def _cast(ws: TossableWorkspace, dtype) -> TossableWorkspace:
+    return jax.tree.map(lambda a: a.astype(dtype), ws)
+
+
+def _log_density(factors: mixture.CholeskyMixture, x):
+    """x: (n, D) finite -> (n,) log mixture density, by unrolled lower-triangular whitening;
+    ``-inf`` (not NaN) for points so far away that the quadratic forms overflow.
+
+    ``z_i = sum_{j <= i} W_ij (x_j - mu_j)`` for every component, fused elementwise (XLA keeps
+    it one loop over the points; no (n, K, D) array in memory on GPU).
+    """
+    d = x[:, None, :] - factors.mean  # (n, K, D)
+    w = factors.whiten
+    quad = 0.0
+    for i in range(x.shape[-1]):
+        z = sum(w[:, i, j] * d[..., j] for j in range(i + 1))
+        quad = quad + z * z
+    q = factors.log_norm - 0.5 * quad  # (n, K); -inf where z * z overflows (x far away)
+    top = jnp.max(q, axis=-1)
+    finite = jnp.isfinite(top)
+    shift = jnp.where(finite, top, 0.0)
+    out = shift + jnp.log(jnp.sum(jnp.exp(q - shift[:, None]), axis=-1))
+    return jnp.where(finite, out, -jnp.inf)
+
+
+@jax.jit
+def _log_likelihood_flat(ws: TossableWorkspace, x):
+    dtype = jnp.result_type(ws.dtype, x.dtype)
+    ws, x = _cast(ws, dtype), x.astype(dtype)
+    finite = jnp.all(jnp.isfinite(x), axis=-1)
+    safe = jnp.where(finite[:, None], x, ws.factors.mean[0])
+    return jnp.where(finite, _log_density(ws.factors, safe), -jnp.inf)
+
+
+@jax.jit
+def _is_tossable_flat(ws: TossableWorkspace, x):
+    ll = _log_likelihood_flat(ws, x)
+    return ll >= jnp.log(ws.threshold.astype(ll.dtype))
+
+
+@functools.lru_cache(maxsize=2)
+def _default(x64: bool) -> TossableWorkspace:
+    return TossableWorkspace.load(asset_path("tossable_workspace.npz"))
+
+
+# --------------------------------------------------------------------------------------------
+# Fitting and validation
+
+
+def threshold_for(log_likelihoods, pass_fraction: float = PASS_FRACTION) -> float:
+    """delta such that at least ``pass_fraction`` of the given points have likelihood >= delta.
+
+    The largest such value is the likelihood of the ``floor((1 - pass_fraction) N)``-th
+    smallest point; it is lowered by a relative 1e-5 so that round-off in a later query of
+    that very point cannot drop it below.
+
+    Args:
+      log_likelihoods: (N,) log-likelihoods of the feasible training points, N >= 1.
+      pass_fraction: in (0, 1].
+
+    Returns:
+      delta (1/m^3), a float.
+    """
+    check_range("pass_fraction", pass_fraction, 1e-12, 1.0)
+    ll = np.sort(np.asarray(log_likelihoods, np.float64).reshape(-1))
+    if ll.size == 0 or not np.all(np.isfinite(ll)):
+        raise ValueError("log_likelihoods: need at least one value, all finite")
+    m = min(int(math.floor((1.0 - pass_fraction) * ll.size + 1e-9)), ll.size - 1)
+    edge = ll[m]
+    return float(math.exp(edge - 1e-5 * max(1.0, abs(edge))))
+
+
+def fit_workspace(points, feasible, *, eta: float = BOX_ETA,
+                  n_components: int | Sequence[int] = N_COMPONENTS, seed: int = 0,
+                  pass_fraction: float = PASS_FRACTION, info: dict | None = None,
+                  **fit_kwargs) -> tuple[TossableWorkspace, mixture.BICResult]:
+    """Fit the tossable workspace: GMM of the feasible points (BIC over K) and delta (Sec. 5).
+
+    Args:
+      points: (N, 3) labelled positions (world frame, m).
+      feasible: (N,) bool solver labels; only the feasible points are fitted.
+      eta: the object's drag parameter (1/m), stored in the model.
+      n_components: K, or the K candidates of ``mixture.select_bic`` (lowest BIC kept).
+      seed: seed of EM's k-means++ (``jax.random.key(seed)``).
+      pass_fraction: fraction of the feasible points that must pass (``threshold_for``).
+      info: dict stored in the model; ``delta_relative`` (delta over the largest training
+        likelihood), ``n_feasible`` and the BIC sweep are added.
+      **fit_kwargs: EM options of ``mixture.fit`` (max_iter, tol, reg_covar, n_init,
+        kmeans_iter, chunk_size).
+
+    Returns:
+      ``(TossableWorkspace, mixture.BICResult)``; the model's dtype is the data's (float32,
+      or float64 under x64).
+
+    Raises:
+      ValueError: wrong shapes, non-finite points, fewer feasible points than the largest K.
+    """
+    check_array("points", points, last_dims=(3,))
+    x = np.asarray(points)
+    f = np.asarray(feasible)
+    if x.ndim != 2 or f.shape != (x.shape[0],) or f.dtype != bool:
+        raise ValueError(f"points (N, 3) and feasible (N,) bool needed, got {x.shape} and "
+                         f"{f.shape} {f.dtype}")
+    dtype = np.float64 if jax.config.jax_enable_x64 else np.float32
+    data = x[f].astype(dtype)
+    cands = ((int(n_components),) if isinstance(n_components, int | np.integer)
+             else tuple(int(k) for k in n_components))
+    if len(data) < max(cands):
+        raise ValueError(f"feasible: {len(data)} feasible points, fewer than K = {max(cands)}")
+    gmm, res = mixture.select_bic(data, cands, jax.random.key(seed), **fit_kwargs)
+    ws = TossableWorkspace.from_gmm(gmm, 1.0, eta)
+    ll = np.asarray(ws.log_likelihood(data), np.float64)
+    delta = threshold_for(ll, pass_fraction)
+    out = dict(info or {})
+    out.update(n_feasible=int(len(data)), n_components=ws.n_components, delta=delta,
+               delta_relative=float(delta / np.exp(ll.max())), pass_fraction=pass_fraction,
+               likelihood_max_train=float(np.exp(ll.max())),
+               bic={str(k): float(b) for k, b in zip(res.n_components, res.bic, strict=True)})
+    return TossableWorkspace.from_gmm(gmm, delta, eta, out), res
+
+
+def roc_curve(scores, positive) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ROC curve of the rule ``score >= t`` over every threshold ``t``.
+
+    Args:
+      scores: (N,) scores, higher = more likely positive (e.g. log-likelihoods; ``-inf`` ok).
+      positive: (N,) bool true labels.
+
+    Returns:
+      ``(false_positive_rate (M,), true_positive_rate (M,), thresholds (M,))``, from the
+      strictest threshold (``+inf``: nothing passes) to the loosest (everything passes).
+    """
+    s = np.asarray(scores, np.float64).reshape(-1)
+    y = np.asarray(positive, bool).reshape(-1)
+    if s.shape != y.shape:
+        raise ValueError(f"scores {s.shape} and positive {y.shape} must have the same shape")
+    order = np.argsort(-s, kind="stable")
+    s, y = s[order], y[order]
+    last = np.r_[np.nonzero(np.diff(s))[0], s.size - 1] if s.size else np.zeros(0, int)
+    tp = np.cumsum(y)[last]
+    fp = np.cumsum(~y)[last]
+    n_pos, n_neg = max(int(y.sum()), 1), max(int((~y).sum()), 1)
+    return (np.r_[0.0, fp / n_neg], np.r_[0.0, tp / n_pos], np.r_[np.inf, s[last]])
+
+
+def evaluate(ws: TossableWorkspace, points, feasible) -> dict:
+    """``is_tossable`` against solver labels (held-out validation).
+
+    Args:
+      ws: the workspace.
+      points: (N, 3) positions. feasible: (N,) bool solver labels.
+
+    Returns:
+      dict with ``n``, ``n_feasible``, ``recall`` (feasible points predicted tossable),
+      ``precision`` (predicted tossable points that are feasible; NaN when none is predicted),
+      ``accuracy``, ``false_positive_rate``, ``predicted_fraction`` and ``auc`` (area under the
+      ROC curve of the log-likelihood; NaN with a single class).
+    """
+    check_array("points", points, last_dims=(3,), finite=False)
+    y = np.asarray(feasible, bool).reshape(-1)
+    x = np.asarray(points).reshape(-1, 3)
+    if x.shape[0] != y.size:
+        raise ValueError(f"points give {x.shape[0]} positions, feasible has shape {y.shape}")
+    ll = np.asarray(ws.log_likelihood(x), np.float64)
+    pred = np.asarray(ws.is_tossable(x))
+    tp = int(np.sum(pred & y))
+    fpr, tpr, _ = roc_curve(ll, y)
+    both = y.any() and (~y).any()
+    return {
+        "n": int(y.size),
+        "n_feasible": int(y.sum()),
+        "recall": float(tp / y.sum()) if y.any() else float("nan"),
+        "precision": float(tp / pred.sum()) if pred.any() else float("nan"),
+        "accuracy": float(np.mean(pred == y)) if y.size else float("nan"),
+        "false_positive_rate": float(np.sum(pred & ~y) / max((~y).sum(), 1)),
+        "predicted_fraction": float(np.mean(pred)) if y.size else float("nan"),
+        "auc": float(np.trapezoid(tpr, fpr)) if both else float("nan"),
+    }
