@@ -12,6 +12,7 @@ before it:
 ``robot``         the iiwa 7 / iiwa 14 dual arm: kinematics and grasp constraints (Eq. 3-5)
 ``qp``            small dense QPs: pure-JAX interior point and Clarabel backends
 ``release``       the feasible release state: bi-level kinematic SQP (Algorithm 1, Eq. 14-29)
+``workspace``     the tossable workspace: solver labels, GMM likelihood (Sec. 5, Eq. 30)
 ``interception``  intercept on the target's path and the target's state-to-go (Eq. 30, 32-37)
 ================  ==========================================================================
 
@@ -19,7 +20,17 @@ The shipped files (``assets/``, ``configs/``) are installed as ``jaxtoss.assets`
 ``jaxtoss.configs``; in a checkout ``jaxtoss/assets`` and ``jaxtoss/configs`` link to them.
 """
 
-from jaxtoss import interception, mixture, projectile, qp, release, robot, shooting, throwing_map
+from jaxtoss import (
+    interception,
+    mixture,
+    projectile,
+    qp,
+    release,
+    robot,
+    shooting,
+    throwing_map,
+    workspace,
+)
 from jaxtoss.interception import (
     Intercept,
     InterceptStatus,
@@ -41,6 +52,7 @@ from jaxtoss.shooting import (
     two_stage_release,
 )
 from jaxtoss.throwing_map import ThrowingMap, refine
+from jaxtoss.workspace import TossableWorkspace
 
 __version__ = "0.1.0"
 
@@ -54,6 +66,7 @@ __all__ = [
     "robot",
     "qp",
     "release",
+    "workspace",
     "interception",
     # free flight
     "Landing",
@@ -78,6 +91,8 @@ __all__ = [
     "ReleaseState",
     "solve_release",
     "solve_release_batch",
+    # tossable workspace
+    "TossableWorkspace",
     # interception
     "Intercept",
     "InterceptStatus",

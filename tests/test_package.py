@@ -14,7 +14,8 @@ from jaxtoss import resources
 
 @pytest.mark.parametrize("module", [jaxtoss, jaxtoss.projectile, jaxtoss.shooting,
                                     jaxtoss.mixture, jaxtoss.throwing_map, jaxtoss.robot,
-                                    jaxtoss.qp, jaxtoss.release, jaxtoss.interception])
+                                    jaxtoss.qp, jaxtoss.release, jaxtoss.workspace,
+                                    jaxtoss.interception])
 def test_all_names_exist(module):
     assert module.__all__
     for name in module.__all__:
@@ -57,7 +58,7 @@ def test_submodules_import_only_earlier_stages():
     import pathlib
 
     order = ["projectile", "shooting", "mixture", "throwing_map", "robot", "qp", "release",
-             "interception"]
+             "workspace", "interception"]
     for i, name in enumerate(order):
         mod = importlib.import_module(f"jaxtoss.{name}")
         root = pathlib.Path(mod.__file__)
