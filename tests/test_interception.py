@@ -339,17 +339,12 @@ def test_on_a_tossable_workspace_built_from_a_gmm():
 
 
 def test_default_tray_on_the_shipped_workspace():
-    workspace = pytest.importorskip("jaxtoss.workspace", reason="jaxtoss.workspace not written yet")
-    from jaxtoss.resources import asset_path
+    from jaxtoss.workspace import TossableWorkspace
 
-    try:
-        asset_path("tossable_workspace.npz")
-    except FileNotFoundError:
-        pytest.skip("assets/tossable_workspace.npz not shipped yet")
-    ws = workspace.TossableWorkspace.default()
+    ws = TossableWorkspace.default()
     out = I.select_intercept(ws, TRAY, BELT)
     assert int(out.status) == S.OK and bool(out.tossable)
-    np.testing.assert_allclose(out.position[[0, 2]], TRAY[[0, 2]], atol=1e-6)  # on the belt
+    np.testing.assert_allclose(np.asarray(out.position)[[0, 2]], TRAY[[0, 2]], atol=1e-6)  # on the belt
     assert bool(ws.is_tossable(out.position))
     # Independent brute force: no point of a 20x finer grid of the path scores higher.
     times = np.linspace(0.0, I.DEFAULT_HORIZON, 4001)

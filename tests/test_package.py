@@ -29,17 +29,33 @@ def test_shipped_files_are_found():
         resources.asset_path("no_such_file.xml")
 
 
-def test_main_job_solves_default_toss_and_accepts_overrides():
-    from jaxtoss.__main__ import plan_toss
+def test_main_job_plans_the_default_toss_and_reports_bad_targets():
+    from jaxtoss import interception, projectile
+    from jaxtoss.__main__ import plan_toss, report
 
     with initialize_config_module("jaxtoss.configs", version_base="1.3"):
-        cfg = compose("toss", overrides=["landing_position=[1.5,0.2,0.25]", "eta=0.1"])
+        cfg = compose("toss")
+        still = compose("toss", overrides=["target.velocity=[0,0,0]"])
     out = plan_toss(cfg)
-    assert out["eta"] == 0.1
-    assert out["landing_error"] < 1e-4
-    assert out["speed"] > out["ballistic_speed"]  # drag costs speed
-    assert out["two_stage_speed"] >= out["speed"] * (1 - 1e-6)
-    np.testing.assert_allclose(np.linalg.norm(out["velocity"]), out["speed"], rtol=1e-6)
+    assert out["status"] == "planned", report(out)
+    icpt, s, go = out["intercept"], out["release"], out["state_to_go"]
+    assert bool(icpt.tossable) and bool(s.feasible)
+    # The intercept lies on the tray's path, reached at icpt.time.
+    np.testing.assert_allclose(icpt.position, out["target_position"]
+                               + icpt.time * out["target_velocity"], atol=1e-4)
+    # The release lands on it (recomputed with the exact free-flight model).
+    land = projectile.landing(s.position, s.velocity, out["eta"], icpt.position[2])
+    assert np.linalg.norm(np.asarray(land.position) - icpt.position) < 0.01
+    assert abs(float(land.time) - out["flight_time"]) < 1e-4
+    # Eq. 33-37: start now + start_time, the robot moves, the box flies: meets the tray.
+    assert float(go.start_time) > 0
+    np.testing.assert_allclose(float(go.start_time) + float(go.interception_duration),
+                               float(icpt.time), atol=1e-3)
+    assert out["min_speed"] <= np.linalg.norm(s.velocity) + 1e-6  # joint limits cost speed
+    assert "start the robot in" in report(out)
+    bad = plan_toss(still)
+    assert bad["status"] == f"no intercept: {interception.InterceptStatus.TARGET_STATIONARY.name}"
+    assert "release" not in bad and "TARGET_STATIONARY" in report(bad)
 
 
 def test_dataset_app_writes_and_resumes(tmp_path):
