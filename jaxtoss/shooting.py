@@ -194,15 +194,18 @@ def _planar_state(speed, theta):
 
 def _crossing_height(params, r_d, eta, step, max_time):
     """Height and vertical speed where the flight crosses r = r_d; params = (speed, theta)."""
+    # early_exit: stop stepping at the crossing (forward-mode differentiable, as used here).
     s, _, reached = first_crossing(_planar_state(params[0], params[1]), eta, r_d, axis=0,
-                                   descending=False, step=step, max_time=max_time)
+                                   descending=False, step=step, max_time=max_time,
+                                   early_exit=True)
     return s[0, 1], (s[1, 1], reached)
 
 
 def _plane_landing(speed, theta, z_d, eta, step, max_time):
     """Horizontal distance and time where the planar flight descends through z = z_d."""
     s, t, reached = first_crossing(_planar_state(speed, theta), eta, z_d, axis=1,
-                                   descending=True, step=step, max_time=max_time)
+                                   descending=True, step=step, max_time=max_time,
+                                   early_exit=True)
     return s[0, 0], t, reached
 
 
