@@ -8,8 +8,8 @@ defaults:
 
 # Landing points on the conveyor's tray surface (z = 0.25 m), x 0.70-0.85 m, |y| <= 0.4 m, each
 # feasible with the shipped throwing map and the default release settings (the app prints the
-# check). Not used: x = 0.9 m and the x >= 0.8 m, |y| >= 0.3 m corners, where the solver
-# reports NO_FEASIBLE_VELOCITY for some of the points.
+# check). On a 3 x 9 grid over x 0.7-0.9 m, |y| <= 0.4 m, 24 of 27 points are feasible; the
+# misses are the corners x = 0.9 m, y = -0.4, -0.3, +0.4 m (NO_FEASIBLE_VELOCITY / NOT_CONVERGED).
 landing_points:
   - [0.70, -0.40, 0.25]
   - [0.75, -0.30, 0.25]
