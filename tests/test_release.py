@@ -112,3 +112,36 @@ def test_config_file_matches_defaults():
     assert set(cfg) == set(defaults._fields) - {"qp"}
     for key, value in cfg.items():
         assert getattr(defaults, key) == value, key
+
+
+@pytest.mark.parametrize("backend", ["jax", "clarabel"])
+def test_grasp_elimination_equals_the_equality_constrained_qp(x64, backend):
+    """The SQP's QPs eliminate J_c x = J_c x_p on the null space of J_c; Clarabel on the
+    original equality-constrained form (Eq. 21-23) must find the same optimum."""
+    import jax.numpy as jnp
+
+    from jaxtoss import qp as Q
+    from jaxtoss.robot import dual_grasp_kinematics
+
+    rng = np.random.default_rng(11)
+    q = jnp.asarray(R.default_start(), jnp.float64) + 0.1 * rng.standard_normal(14)
+    gk = dual_grasp_kinematics(ROBOT, q)
+    basis = R._grasp_basis(gk.jac_c)
+    dq_max = jnp.asarray(ROBOT.dq_max, jnp.float64)
+    cfg = R.ReleaseConfig()
+    for target, offset in ((np.array([2.0, 0.5, 2.5]), None),  # top level: saturates
+                           (np.array([0.3, -0.2, 0.4]), rng.standard_normal(14))):
+        p1, q1 = Q.least_squares(gk.jac_o[:3], jnp.asarray(target))
+        p2, q2 = Q.least_squares(gk.jac_o[3:], jnp.zeros(3))
+        P, c = p1 + p2 + 1e-4 * jnp.eye(14), q1 + q2
+        x_p = None if offset is None else 0.05 * jnp.asarray(offset)
+        x, ok = R._solve_grasped(P, c, basis, -dq_max, dq_max, cfg, backend, offset=x_p)
+        b_eq = jnp.zeros(12) if x_p is None else gk.jac_c @ x_p
+        ref = Q.solve(Q.make_qp(P, c, A_eq=gk.jac_c, b_eq=b_eq, lower=-dq_max, upper=dq_max),
+                      backend="clarabel")
+        assert bool(ok) and bool(ref.converged)
+        np.testing.assert_allclose(x, ref.x, atol=1e-6)
+        obj = float(0.5 * x @ P @ x + c @ x)
+        assert abs(obj - float(ref.objective)) <= 1e-6 * max(1.0, abs(float(ref.objective)))
+        assert np.max(np.abs(np.asarray(gk.jac_c @ x - b_eq))) <= 1e-7
+        assert np.all(np.abs(np.asarray(x)) <= np.asarray(dq_max) + 1e-7)
