@@ -72,7 +72,6 @@ References:
 
 from __future__ import annotations
 
-import collections
 import enum
 import functools
 import threading
