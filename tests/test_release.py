@@ -145,3 +145,12 @@ def test_grasp_elimination_equals_the_equality_constrained_qp(x64, backend):
         assert abs(obj - float(ref.objective)) <= 1e-6 * max(1.0, abs(float(ref.objective)))
         assert np.max(np.abs(np.asarray(gk.jac_c @ x - b_eq))) <= 1e-7
         assert np.all(np.abs(np.asarray(x)) <= np.asarray(dq_max) + 1e-7)
+
+
+def test_float64_solve_matches_the_checks(x64):
+    """The whole SQP runs in float64 too (dtype kept); tolerances as in float32."""
+    target = np.array([0.75, 0.2, 0.25])
+    out = R.solve_release(target, ETA, backend="jax")
+    assert out.q.dtype == np.float64 and out.velocity.dtype == np.float64
+    assert bool(out.feasible), R.status_message(out.status)
+    assert check_state(out, target) <= 0.01
