@@ -77,8 +77,8 @@ def plan_toss(cfg: DictConfig) -> dict:
     p_t = np.asarray(cfg.target.position, float)
     v_t = np.asarray(cfg.target.velocity, float)
     pick = np.asarray(cfg.pick_position, float)
-    out = {"eta": eta, "workspace_eta": float(workspace.eta), "target_position": p_t,
-           "target_velocity": v_t, "pick_position": pick, "attempts": []}
+    out = {"eta": eta, "workspace": workspace, "target_position": p_t, "target_velocity": v_t,
+           "pick_position": pick, "attempts": []}
 
     def solve_at(point):
         def once():
@@ -102,12 +102,18 @@ def plan_toss(cfg: DictConfig) -> dict:
         if not bool(icpt.tossable):
             out["status"] = f"no intercept: {status.name}"
             return out
-        tries = [(float(icpt.time), icpt.position, float(icpt.likelihood))]
-        tries += [c for c in _candidates(workspace, p_t, v_t, min_time,
-                                         float(select["horizon"]), int(cfg.max_attempts))
-                  if abs(c[0] - tries[0][0]) >= 0.25][:int(cfg.max_attempts) - 1]
+        best = (float(icpt.time), icpt.position, float(icpt.likelihood))
+
+        def tries(best=best):
+            """The best intercept, then (only if needed) the next most likely points."""
+            yield best
+            others = _candidates(workspace, p_t, v_t, min_time, float(select["horizon"]),
+                                 int(cfg.max_attempts))
+            yield from [c for c in others if abs(c[0] - best[0]) >= 0.25][
+                :int(cfg.max_attempts) - 1]
+
         state = None
-        for t_i, x_i, like in tries:
+        for t_i, x_i, like in tries():
             s, solve_s = solve_at(x_i)
             out["attempts"].append({"time": t_i, "position": np.asarray(x_i),
                                     "likelihood": like, "feasible": bool(s.feasible),
@@ -158,7 +164,7 @@ def report(out: dict) -> str:
 
     lines = [f"target              at {_vec(out['target_position'])} m moving "
              f"{_vec(out['target_velocity'])} m/s; eta {out['eta']:.5f} 1/m "
-             f"(workspace trained for {out['workspace_eta']:.5f})"]
+             f"(workspace trained for {float(out['workspace'].eta):.5f})"]
     icpt = out.get("intercept")
     if icpt is not None:
         lines.append(f"intercept           {_vec(icpt.position)} m in {float(icpt.time):.3f} s, "
@@ -257,13 +263,10 @@ def tossable_grid(workspace, height, n=60) -> np.ndarray:
 @hydra.main(config_path="pkg://jaxtoss.configs", config_name="toss", version_base="1.3")
 def _app(cfg: DictConfig) -> None:
     from jaxtoss.robot import DualArm
-    from jaxtoss.workspace import TossableWorkspace
 
     out = plan_toss(cfg)
     print(report(out))
-    workspace = (TossableWorkspace.default() if cfg.workspace is None
-                 else TossableWorkspace.load(hydra.utils.to_absolute_path(cfg.workspace)))
-    out["tossable_grid"] = tossable_grid(workspace, float(cfg.target.position[2]))
+    out["tossable_grid"] = tossable_grid(out["workspace"], float(cfg.target.position[2]))
     path = pathlib.Path(HydraConfig.get().runtime.output_dir) / cfg.figure
     plot_plan(out, DualArm.from_config(cfg.robot), path)
     print(f"figure              {path}")

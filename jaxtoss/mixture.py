@@ -66,6 +66,7 @@ from jax.scipy.linalg import solve_triangular
 from jax.scipy.special import logsumexp
 
 from jaxtoss._checks import check_array, is_traced
+from jaxtoss.resources import read_npz
 
 __all__ = [
     "GMM",
@@ -1057,22 +1058,8 @@ def load(path: str | os.PathLike) -> GMM:
         a covariance is not symmetric positive-definite; the message names the file.
     """
     path = pathlib.Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"GMM file {str(path)!r} not found")
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            missing = [k for k in _KEYS if k not in f.files]
-            if missing:
-                raise ValueError(
-                    f"GMM file {str(path)!r}: missing key(s) {missing} (has {sorted(f.files)})"
-                )
-            w, m, c = (np.asarray(f[k]) for k in _KEYS)
-    except ValueError as err:
-        if str(path) in str(err):
-            raise
-        raise ValueError(f"GMM file {str(path)!r}: not a readable .npz ({err})") from err
-    except (OSError, EOFError) as err:
-        raise ValueError(f"GMM file {str(path)!r}: not a readable .npz ({err})") from err
+    raw = read_npz(path, _KEYS, "GMM")
+    w, m, c = (raw[k] for k in _KEYS)
     _validate_arrays(str(path), w, m, c)
     return GMM(jnp.asarray(w), jnp.asarray(m), jnp.asarray(c))
 

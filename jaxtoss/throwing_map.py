@@ -66,6 +66,7 @@ import numpy as np
 from jaxtoss import mixture
 from jaxtoss._checks import check_array, is_traced
 from jaxtoss.projectile import DEFAULT_MAX_TIME, DEFAULT_STEP, GRAVITY, landing
+from jaxtoss.resources import read_npz
 
 __all__ = [
     "PARAMETERISATIONS",
@@ -270,24 +271,9 @@ class ThrowingMap:
             entries, or an invalid GMM; the message names the file and what is wrong.
         """
         path = pathlib.Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"throwing-map file {str(path)!r} not found")
         name = str(path)
-        try:
-            with np.load(path, allow_pickle=False) as f:
-                files = set(f.files)
-                missing = [k for k in ("meta",) + _ARRAY_KEYS if k not in files]
-                if missing:
-                    raise ValueError(f"throwing-map file {name!r}: missing key(s) {missing} "
-                                     f"(has {sorted(files)})")
-                meta_text = str(f["meta"])
-                arrays = {k: np.asarray(f[k]) for k in _ARRAY_KEYS}
-        except ValueError as err:
-            if name in str(err):
-                raise
-            raise ValueError(f"throwing-map file {name!r}: not a readable .npz ({err})") from err
-        except (OSError, EOFError) as err:
-            raise ValueError(f"throwing-map file {name!r}: not a readable .npz ({err})") from err
+        arrays = read_npz(path, ("meta",) + _ARRAY_KEYS, "throwing-map")
+        meta_text = str(arrays.pop("meta"))
         try:
             meta = json.loads(meta_text)
             if meta.get("format") != _FORMAT:

@@ -80,7 +80,7 @@ import numpy as np
 
 from jaxtoss import mixture
 from jaxtoss._checks import check_array, check_range, is_traced
-from jaxtoss.resources import asset_path
+from jaxtoss.resources import asset_path, read_npz
 from jaxtoss.shooting import sample_sector
 
 __all__ = [
@@ -134,32 +134,6 @@ BLOCK = 4096
 _FORMAT = "jaxtoss.workspace"
 _VERSION = 1
 _LABEL_FIELDS = ("feasible", "status", "landing_error", "iterations")
-
-
-def _read_npz(path, keys: Sequence[str], what: str) -> dict[str, np.ndarray]:
-    """The arrays ``keys`` of an ``.npz`` file; errors name the file and say what is wrong.
-
-    Raises:
-      FileNotFoundError: no such file.
-      ValueError: not a readable ``.npz`` or a key is missing.
-    """
-    path = pathlib.Path(path)
-    name = str(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{what} file {name!r} not found")
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            missing = [k for k in keys if k not in f.files]
-            if missing:
-                raise ValueError(f"{what} file {name!r}: missing key(s) {missing} "
-                                 f"(has {sorted(f.files)})")
-            return {k: np.asarray(f[k]) for k in keys}
-    except ValueError as err:
-        if name in str(err):
-            raise
-        raise ValueError(f"{what} file {name!r}: not a readable .npz ({err})") from err
-    except (OSError, EOFError) as err:
-        raise ValueError(f"{what} file {name!r}: not a readable .npz ({err})") from err
 
 
 # --------------------------------------------------------------------------------------------
@@ -383,7 +357,7 @@ def load_labels(path) -> tuple[LabelledSet, dict]:
       ValueError: unreadable, missing fields or inconsistent shapes (the message names it).
     """
     path = pathlib.Path(path)
-    raw = _read_npz(path, LabelledSet._fields + ("info",), "labelled-set")
+    raw = read_npz(path, LabelledSet._fields + ("info",), "labelled-set")
     try:
         info = json.loads(str(raw.pop("info")))
     except ValueError as err:
@@ -468,7 +442,7 @@ class TossableWorkspace(NamedTuple):
         """
         path = pathlib.Path(path)
         name = str(path)
-        raw = _read_npz(path, ("meta", "threshold", "eta"), "tossable-workspace")
+        raw = read_npz(path, ("meta", "threshold", "eta"), "tossable-workspace")
         meta_text, threshold, eta = str(raw["meta"]), raw["threshold"], raw["eta"]
         try:
             meta = json.loads(meta_text)
