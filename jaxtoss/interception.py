@@ -54,6 +54,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxtoss._checks import check_array
+from jaxtoss._precision import highest_precision
 
 __all__ = [
     "InterceptStatus",
@@ -264,6 +265,7 @@ def select_intercept(workspace, target_position, target_velocity, *, horizon=DEF
                              int(newton_iterations))
 
 
+@highest_precision
 def _score(workspace, offsets, x):
     """(...,) mean likelihood of the target's points at centre positions x (..., 3); finite."""
     lik = jnp.mean(workspace.likelihood(x[..., None, :] + offsets), axis=-1)
@@ -289,6 +291,7 @@ def _golden_max(f, lo, hi, iterations):
 
 
 @functools.partial(jax.jit, static_argnums=(8, 9, 10))
+@highest_precision
 def _intercept_kernel(workspace, p, v, horizon, min_time, stationary_speed, origin, offsets,
                       n_samples, refine_iterations, newton_iterations):
     dtype = p.dtype

@@ -41,8 +41,9 @@ Cost of a regression query: the public wrappers validate their arguments eagerly
 sync); inside a caller's ``jax.jit`` the checks are skipped, so latency-critical code (the
 throwing map) should call ``regress_with_jacobian`` from its own jitted function.
 
-Float32 and float64 both work; the dtype follows the data. All matrix products use
-``Precision.HIGHEST`` so that float32 on GPUs does not silently drop to TF32.
+Float32 and float64 both work; the dtype follows the data. Every kernel traces its matrix
+products at ``HIGHEST`` precision (``jaxtoss._precision.highest_precision``), so that float32
+on GPUs does not silently drop to TF32, whatever matmul precision the caller has set.
 
 References:
   M. Bombile and A. Billard, "Bimanual dynamic grabbing and tossing of objects onto a moving
@@ -66,6 +67,7 @@ from jax.scipy.linalg import solve_triangular
 from jax.scipy.special import logsumexp
 
 from jaxtoss._checks import check_array, is_traced
+from jaxtoss._precision import highest_precision
 from jaxtoss.resources import read_npz
 
 __all__ = [
@@ -96,8 +98,6 @@ __all__ = [
     "load",
 ]
 
-_HI = lax.Precision.HIGHEST
-_einsum = functools.partial(jnp.einsum, precision=_HI)
 _LOG_2PI = math.log(2.0 * math.pi)
 
 # Defaults; configs/mixture/default.yaml repeats them (a test checks they agree).
@@ -289,6 +289,7 @@ def _check_em_args(max_iter, tol, reg_covar, n_init=1, kmeans_iter=0, chunk_size
 # ----------------------------------------------------------------------------------------------
 
 
+@highest_precision
 def _factorize(weights, means, covariances) -> CholeskyMixture:
     d = means.shape[-1]
     chol = jnp.linalg.cholesky(covariances)
@@ -299,9 +300,10 @@ def _factorize(weights, means, covariances) -> CholeskyMixture:
     return CholeskyMixture(log_norm, means, whiten)
 
 
+@highest_precision
 def _component_log_prob(mix: CholeskyMixture, x):
     """x: (..., D) -> (..., K) log(pi^k N(x | mu^k, Sigma^k))."""
-    z = _einsum("kij,...kj->...ki", mix.whiten, x[..., None, :] - mix.mean)
+    z = jnp.einsum("kij,...kj->...ki", mix.whiten, x[..., None, :] - mix.mean)
     return mix.log_norm - 0.5 * jnp.sum(z * z, axis=-1)
 
 
@@ -359,12 +361,13 @@ def responsibilities(gmm: GMM, x) -> jax.Array:
 
 
 @functools.partial(jax.jit, static_argnames=("n",))
+@highest_precision
 def _sample(gmm: GMM, key, n: int):
     k_comp, k_norm = jax.random.split(key)
     comp = jax.random.categorical(k_comp, jnp.log(gmm.weights), shape=(n,))
     chol = jnp.linalg.cholesky(gmm.covariances)
     eps = jax.random.normal(k_norm, (n, gmm.means.shape[-1]), gmm.means.dtype)
-    return gmm.means[comp] + _einsum("nij,nj->ni", chol[comp], eps)
+    return gmm.means[comp] + jnp.einsum("nij,nj->ni", chol[comp], eps)
 
 
 def sample(gmm: GMM, key: jax.Array, n: int) -> jax.Array:
@@ -428,6 +431,7 @@ def condition(gmm: GMM, in_dims: Sequence[int]) -> GMRModel:
 
 
 @functools.partial(jax.jit, static_argnames=("dims",))
+@highest_precision
 def _condition(gmm: GMM, dims) -> GMRModel:
     i_in, i_out = (np.asarray(a) for a in dims)
     cov = gmm.covariances
@@ -437,16 +441,17 @@ def _condition(gmm: GMM, dims) -> GMRModel:
     mu_i, mu_o = gmm.means[:, i_in], gmm.means[:, i_out]
     inputs = _factorize(gmm.weights, mu_i, s_ii)
     # Sigma_ii^-1 Sigma_io = W^T W Sigma_io (two triangular products, no inverse of Sigma_ii).
-    half = _einsum("kij,kjo->kio", inputs.whiten, s_io)
-    gain = jnp.swapaxes(_einsum("kji,kjo->kio", inputs.whiten, half), -1, -2)
-    offset = mu_o - _einsum("koi,ki->ko", gain, mu_i)
-    cond_cov = s_oo - _einsum("kio,kip->kop", half, half)
+    half = jnp.einsum("kij,kjo->kio", inputs.whiten, s_io)
+    gain = jnp.swapaxes(jnp.einsum("kji,kjo->kio", inputs.whiten, half), -1, -2)
+    offset = mu_o - jnp.einsum("koi,ki->ko", gain, mu_i)
+    cond_cov = s_oo - jnp.einsum("kio,kip->kop", half, half)
     center = jnp.mean(mu_i, axis=0)
-    whitened_mean = _einsum("kij,kj->ki", inputs.whiten, mu_i - center)
-    offset_at_center = offset + _einsum("koi,i->ko", gain, center)
+    whitened_mean = jnp.einsum("kij,kj->ki", inputs.whiten, mu_i - center)
+    offset_at_center = offset + jnp.einsum("koi,i->ko", gain, center)
     return GMRModel(inputs, center, whitened_mean, gain, offset, offset_at_center, cond_cov)
 
 
+@highest_precision
 def _gmr_terms(model: GMRModel, x):
     """x: (D_in,) -> whitened residuals z (K, D_in), h^k (K,), mu_tilde^k (K, D_out).
 
@@ -454,33 +459,36 @@ def _gmr_terms(model: GMRModel, x):
     """
     k, d_out, d_in = model.gain.shape
     xc = x - model.center
-    z = jnp.dot(model.inputs.whiten.reshape(k * d_in, d_in), xc, precision=_HI)
+    z = jnp.dot(model.inputs.whiten.reshape(k * d_in, d_in), xc)
     z = z.reshape(k, d_in) - model.whitened_mean
     h = jax.nn.softmax(model.inputs.log_norm - 0.5 * jnp.sum(z * z, axis=-1))  # Eq. 46
-    mu = jnp.dot(model.gain.reshape(k * d_out, d_in), xc, precision=_HI)
+    mu = jnp.dot(model.gain.reshape(k * d_out, d_in), xc)
     return z, h, mu.reshape(k, d_out) + model.offset_at_center  # c^k + S^k x
 
 
+@highest_precision
 def _regress_one(model: GMRModel, x):
     """x: (D_in,) -> (D_out,) Eq. 9."""
     _, h, mu = _gmr_terms(model, x)
-    return jnp.dot(h, mu, precision=_HI)
+    return jnp.dot(h, mu)
 
 
+@highest_precision
 def _regress_jac_closed_one(model: GMRModel, x):
     """x: (D_in,) -> ((D_out,), (D_out, D_in)) Eq. 9 and Eq. 44-51, log domain."""
     z, h, mu = _gmr_terms(model, x)
     k, d_out, d_in = model.gain.shape
     g = -jnp.sum(model.inputs.whiten * z[:, :, None], axis=1)  # dlog N^k/dx = -Sigma^-1 (x-mu)
-    value = jnp.dot(h, mu, precision=_HI)
-    h_g = jnp.dot(h, g, precision=_HI)
-    h_gain = jnp.dot(h, model.gain.reshape(k, d_out * d_in), precision=_HI)
+    value = jnp.dot(h, mu)
+    h_g = jnp.dot(h, g)
+    h_gain = jnp.dot(h, model.gain.reshape(k, d_out * d_in))
     # Eq. 44 with dh^k/dx = h^k (g^k - sum_j h^j g^j) (Eq. 47 divided through by D):
     # sum_k mu^k (dh^k)^T = sum_k h^k mu^k (g^k)^T - value (h_g)^T.
-    jac = jnp.dot((h[:, None] * mu).T, g, precision=_HI) - jnp.outer(value, h_g)
+    jac = jnp.dot((h[:, None] * mu).T, g) - jnp.outer(value, h_g)
     return value, jac + h_gain.reshape(d_out, d_in)
 
 
+@highest_precision
 def _regress_jac_auto_one(model: GMRModel, x):
     f = functools.partial(_regress_one, model)
     return f(x), jax.jacfwd(f)(x)
@@ -649,6 +657,7 @@ class _Data(NamedTuple):
     n: jax.Array  # () total weight (= N)
 
 
+@highest_precision
 def _prepare(x, sample_weight, chunk_size: int) -> _Data:
     n, d = x.shape
     w = jnp.ones((n,), x.dtype) if sample_weight is None else sample_weight.astype(x.dtype)
@@ -665,6 +674,7 @@ def _prepare(x, sample_weight, chunk_size: int) -> _Data:
     return _Data(xs, w, loc, scale, jnp.asarray(n, x.dtype))
 
 
+@highest_precision
 def _stats_pass(data: _Data, shift, resp_fn):
     """One chunked pass: weighted sufficient statistics about ``shift`` (K, D).
 
@@ -681,8 +691,8 @@ def _stats_pass(data: _Data, shift, resp_fn):
         nk, s1, s2, tot = acc
         return (
             nk + jnp.sum(rw, axis=0),
-            s1 + _einsum("ck,ckd->kd", rw, diff),
-            s2 + _einsum("ck,ckd,cke->kde", rw, diff, diff),
+            s1 + jnp.einsum("ck,ckd->kd", rw, diff),
+            s2 + jnp.einsum("ck,ckd,cke->kde", rw, diff, diff),
             tot + jnp.sum(w * ll),
         ), None
 
@@ -699,8 +709,9 @@ def _hard_resp(diff):
 
 
 def _soft_resp(mix: CholeskyMixture):
+    @highest_precision
     def fn(diff):
-        z = _einsum("kij,ckj->cki", mix.whiten, diff)
+        z = jnp.einsum("kij,ckj->cki", mix.whiten, diff)
         logp = mix.log_norm - 0.5 * jnp.sum(z * z, axis=-1)
         ll = logsumexp(logp, axis=-1)
         return jnp.exp(logp - ll[:, None]), ll
@@ -708,6 +719,7 @@ def _soft_resp(mix: CholeskyMixture):
     return fn
 
 
+@highest_precision
 def _m_step(stats, shift, prev_cov, reg):
     """Weights, means, covariances from shifted sums; empty components keep the previous ones."""
     nk, s1, s2, _ = stats
@@ -725,6 +737,7 @@ def _m_step(stats, shift, prev_cov, reg):
     return GMM(nk / jnp.sum(nk), means, cov)
 
 
+@highest_precision
 def _kmeans_pp(key, data: _Data, k: int):
     """Greedy k-means++ seeding (weighted D^2 sampling, 2 + log K trials per centre)."""
     x = data.x.reshape(-1, data.x.shape[-1])
@@ -750,6 +763,7 @@ def _kmeans_pp(key, data: _Data, k: int):
     return centers
 
 
+@highest_precision
 def _lloyd(data: _Data, centers):
     """One Lloyd iteration (chunked); an empty cluster keeps its centre.
 
@@ -761,15 +775,16 @@ def _lloyd(data: _Data, centers):
 
     def step(acc, chunk):
         x, w = chunk
-        d2 = c2 - 2.0 * jnp.dot(x, centers.T, precision=_HI)  # |x|^2 does not change argmin
+        d2 = c2 - 2.0 * jnp.dot(x, centers.T)  # |x|^2 does not change argmin
         onehot = jax.nn.one_hot(jnp.argmin(d2, axis=-1), k, dtype=x.dtype) * w[:, None]
-        return (acc[0] + jnp.sum(onehot, axis=0), acc[1] + jnp.dot(onehot.T, x, precision=_HI)), None
+        return (acc[0] + jnp.sum(onehot, axis=0), acc[1] + jnp.dot(onehot.T, x)), None
 
     zero = (jnp.zeros((k,), centers.dtype), jnp.zeros((k, d), centers.dtype))
     (nk, s), _ = lax.scan(step, zero, (data.x, data.w))
     return jnp.where((nk > 0)[:, None], s / jnp.maximum(nk, 1e-30)[:, None], centers)
 
 
+@highest_precision
 def _initialize(key, data: _Data, k: int, kmeans_iter: int, reg):
     """k-means++ and Lloyd in standardised space; a GMM from the final hard assignment."""
     centers = lax.fori_loop(0, kmeans_iter, lambda _, c: _lloyd(data, c), _kmeans_pp(key, data, k))
@@ -777,6 +792,7 @@ def _initialize(key, data: _Data, k: int, kmeans_iter: int, reg):
     return _m_step(_stats_pass(data, centers, _hard_resp), centers, eye, reg)
 
 
+@highest_precision
 def _em(data: _Data, init: GMM, max_iter: int, tol, reg):
     """EM in standardised space from ``init``; returns (GMM, mean ll, n_iter, converged)."""
     dt = data.x.dtype

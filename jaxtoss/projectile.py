@@ -38,6 +38,7 @@ import optax
 import functools
 
 from jaxtoss._checks import bucket_size, check_array, check_range, is_traced, pad_rows
+from jaxtoss._precision import highest_precision
 
 __all__ = [
     "GRAVITY",
@@ -473,6 +474,7 @@ def fit_eta(times, positions, *, eta_init=0.05, max_iter=200, tol=1e-10, substep
     value_and_grad = optax.value_and_grad_from_state(loss)
 
     @jax.jit
+    @highest_precision
     def run(params):
         def step(carry):
             params, state, _, it = carry

@@ -62,6 +62,10 @@ reduced_tol_factor`` when the loop ran out of iterations or hit a numerical fail
 ``converged`` is True for SOLVED and ALMOST_SOLVED; ``x`` is meaningful only then (it is the
 last iterate, or NaN for invalid input, otherwise).
 
+Precision: the interior point, the JAX side of the Clarabel wrapper (residuals, objective)
+and ``least_squares`` trace every product at ``HIGHEST`` (``jaxtoss._precision``): the GPU's
+default TF32 would leave about 3 digits in the Newton systems, far from ``tol``.
+
 References:
   M. Bombile, A. Billard, Sec. 4.3, Eq. 19-29, Algorithm 1 (the QPs this module solves).
   S. Mehrotra, On the implementation of a primal-dual interior point method, SIAM J. Optim.
@@ -82,6 +86,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxtoss._checks import is_traced
+from jaxtoss._precision import highest_precision
 
 __all__ = [
     "QP",
@@ -290,6 +295,7 @@ def make_qp(P, q, *, A_eq=None, b_eq=None, lower=None, upper=None, A_ineq=None, 
     )
 
 
+@highest_precision
 def least_squares(J, target, weight=None):
     """The ``(P, q)`` of a weighted least-squares task ``|J x - target|^2_W`` (Eq. 21, 28).
 
@@ -328,6 +334,7 @@ def intersect_bounds(*bounds):
 # --------------------------------------------------------------------------------------------
 
 
+@highest_precision
 def objective(qp: QP, x):
     """``1/2 x'Px + q'x`` with the symmetric part of ``P``."""
     return 0.5 * x @ (qp.P @ x) + qp.q @ x
@@ -339,6 +346,7 @@ def _violation(v, lo, hi):
     return jnp.max(jnp.maximum(jnp.maximum(lo - v, v - hi), 0.0))
 
 
+@highest_precision
 def residuals(qp: QP, x, y_eq, z, z_ineq):
     """Primal and dual residuals (inf-norms) of a candidate solution, in the original problem.
 
@@ -560,6 +568,7 @@ def _ipm_step(r: _Reduced, it: _Iterate, e: _Measures, s: QPSettings):
     return _axpy(it, alpha, d), alpha
 
 
+@highest_precision
 def _solve_jax(qp: QP, s: QPSettings) -> QPSolution:
     s = s.resolved(qp.q.dtype)
     valid = _valid_input(qp)
@@ -796,6 +805,7 @@ def _clarabel_host(s: QPSettings, s_in: QPSettings, n, m, p, wide, packed):
     return res.view(np.uint32) if wide else res.astype(packed.dtype)
 
 
+@highest_precision
 def _solve_clarabel(qp: QP, s: QPSettings) -> QPSolution:
     dtype = qp.q.dtype
     s64 = s.resolved(jnp.float64)  # Clarabel runs in float64 whatever the input dtype

@@ -46,6 +46,7 @@ import numpy as np
 import functools
 
 from jaxtoss._checks import bucket_size, check_array, check_range, pad_rows
+from jaxtoss._precision import highest_precision
 from jaxtoss.projectile import DEFAULT_MAX_TIME, DEFAULT_STEP, GRAVITY, first_crossing
 
 __all__ = [
@@ -260,6 +261,7 @@ def _min_speed_flat(x, eta, *, max_speed, iterations, landing_tol, step, max_tim
     return jax.vmap(one)(x, eta)
 
 
+@highest_precision
 def _newton_envelope(r, z, eta, iterations, max_speed, step, max_time):
     """Damped Newton on F = [z_c - z_d, dz_c/dtheta] over p = (speed, theta)."""
     dtype = r.dtype

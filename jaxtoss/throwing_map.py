@@ -29,7 +29,8 @@ comparison is in ``docs/throwing_map.md``:
 
 In every case the GMR inputs and outputs are standardised (training mean and standard
 deviation) before EM, and the GMR Jacobian (closed form, Eq. 44-51) is chained with the
-autodiff Jacobians of the (exact) coordinate changes.
+autodiff Jacobians of the (exact) coordinate changes. The query kernels and ``refine`` trace
+their products at ``HIGHEST`` precision (``jaxtoss._precision``), whatever the caller set.
 
 Domain: ``in_domain`` holds where inputs are finite, eta lies in ``eta_range``, the reach in
 ``reach_range`` and the direction within ``cone_half_angle`` of +x (tolerance ``DOMAIN_TOL``
@@ -65,6 +66,7 @@ import numpy as np
 
 from jaxtoss import mixture
 from jaxtoss._checks import check_array, is_traced
+from jaxtoss._precision import highest_precision
 from jaxtoss.projectile import DEFAULT_MAX_TIME, DEFAULT_STEP, GRAVITY, landing
 from jaxtoss.resources import read_npz
 
@@ -473,6 +475,7 @@ def _matmul(a, b):
     return _dot_last(a[:, None, :], jnp.swapaxes(b, 0, 1)[None, :, :])
 
 
+@highest_precision
 def _gmr_sums(g: mixture.GMRModel, x, with_jacobian: bool):
     """Normalised sums over the components at one point x (D_in,) for Eq. 9 and Eq. 44-51.
 
@@ -499,6 +502,7 @@ def _gmr_sums(g: mixture.GMRModel, x, with_jacobian: bool):
     return sums[1:] / sums[0]
 
 
+@highest_precision
 def _gmr_value_jac(g: mixture.GMRModel, x):
     """Eq. 9 and its closed-form Jacobian (Eq. 44-51, log domain) at one point x (D_in,)."""
     d_out, d_in = g.gain.shape[-2:]
@@ -509,6 +513,7 @@ def _gmr_value_jac(g: mixture.GMRModel, x):
     return value, jac
 
 
+@highest_precision
 def _predict_one(tm: ThrowingMap, x, eta):
     p = tm.parameterisation
     z = (_features_one(p, x, eta) - tm.in_loc) / tm.in_scale
@@ -516,6 +521,7 @@ def _predict_one(tm: ThrowingMap, x, eta):
     return _decode_one(p, x, y)
 
 
+@highest_precision
 def _predict_jac_one(tm: ThrowingMap, x, eta):
     p = tm.parameterisation
     if p == "similarity":
@@ -529,6 +535,7 @@ def _predict_jac_one(tm: ThrowingMap, x, eta):
     return v, jdx + _matmul(jdy, _matmul(jy, jf))
 
 
+@highest_precision
 def _predict_jac_similarity(tm: ThrowingMap, x, eta):
     """``_predict_jac_one`` for "similarity" with the coordinate Jacobians written out.
 
@@ -849,6 +856,7 @@ def refine(relative_landing, eta, velocity, *, iterations: int = 3, tol: float =
     return RefineResult(vel.reshape(batch + (3,)), err.reshape(batch), ok.reshape(batch))
 
 
+@highest_precision
 def _landing_with_jacobian(x, eta, v, n_free, step, max_time):
     """x, v: (n, 3), eta: (n,) -> horizontal error (n, 2), its Jacobian with respect to the
     first ``n_free`` velocity components (n, 2, n_free), reached (n,)."""
@@ -867,6 +875,7 @@ def _landing_with_jacobian(x, eta, v, n_free, step, max_time):
 
 
 @functools.partial(jax.jit, static_argnames=("iterations", "n_free", "step", "max_time"))
+@highest_precision
 def _refine_flat(x, eta, v, tol, *, iterations, n_free, step, max_time):
     err, jac, reached = _landing_with_jacobian(x, eta, v, n_free, step, max_time)
     dist = jnp.where(reached, jnp.linalg.norm(err, axis=-1), jnp.inf)

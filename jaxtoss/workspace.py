@@ -80,6 +80,7 @@ import numpy as np
 
 from jaxtoss import mixture
 from jaxtoss._checks import check_array, check_range, is_traced
+from jaxtoss._precision import highest_precision
 from jaxtoss.resources import asset_path, read_npz
 from jaxtoss.shooting import sample_sector
 
@@ -563,6 +564,7 @@ def _cast(ws: TossableWorkspace, dtype) -> TossableWorkspace:
     return jax.tree.map(lambda a: a.astype(dtype), ws)
 
 
+@highest_precision
 def _log_density(factors: mixture.CholeskyMixture, x):
     """x: (n, D) finite -> (n,) log mixture density, by unrolled lower-triangular whitening;
     ``-inf`` (not NaN) for points so far away that the quadratic forms overflow.

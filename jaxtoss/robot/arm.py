@@ -16,7 +16,8 @@ linear part at the frame's origin: column ``i`` is ``[z_i x (p - o_i); z_i]`` fo
 Everything is a pure function of ``(arm, q)``; the eager entry points check ``q`` and raise
 ``ValueError`` naming it. jit and vmap are the caller's (the ``Arm`` is a pytree with ``model``
 static, so it can be closed over or passed as an argument). The dtype follows ``q``: float32
-by default, float64 under ``jax.enable_x64(True)`` with float64 input.
+by default, float64 under ``jax.enable_x64(True)`` with float64 input. The kernels trace any
+matrix product at ``HIGHEST`` precision (``jaxtoss._precision``), not the GPU's TF32.
 
 Limits (``reference/setup.md`` "Limits"): position, velocity and effort are KUKA's figures.
 ``ddq_max`` is **an assumption**: KUKA publishes no joint acceleration limits for the iiwa. We
@@ -35,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxtoss._checks import check_array, is_traced
+from jaxtoss._precision import highest_precision
 
 __all__ = [
     "ARM_MODELS",
@@ -332,6 +334,7 @@ def _compose(t: jax.Array, m: jax.Array) -> jax.Array:
     return out
 
 
+@highest_precision
 def chain_kinematics(params: ChainParams, q, *, tool: bool, world: bool) -> ArmKinematics:
     """Pose and geometric Jacobian of the flange or tool frame (pure, unchecked).
 
@@ -415,6 +418,7 @@ _tool_kinematics_jit = jax.jit(tool_kinematics)
 
 
 @jax.jit
+@highest_precision
 def _link_points_jit(arm: Arm, q):
     dtype = _float_dtype(q)
     rot = jnp.asarray(arm.base_rotation, dtype)

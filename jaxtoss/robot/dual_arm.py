@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxtoss._precision import highest_precision
 from jaxtoss.resources import asset_path
 from jaxtoss.robot.arm import DEFAULT_TOOL_LENGTH, Arm, _check_q, chain_kinematics, stack_chains
 from jaxtoss.robot.grasp import grasp_jacobians, grasp_matrix, object_pose_from_tools
@@ -241,6 +242,7 @@ class DualArm:
 jax.tree_util.register_dataclass(DualArm, data_fields=["arms"], meta_fields=[])
 
 
+@highest_precision
 def dual_tool_kinematics(robot: DualArm, q: jax.Array) -> ToolKinematics:
     """Both tools' poses and Jacobians (pure, unchecked; see ``DualArm.tool_kinematics``).
 
@@ -252,6 +254,7 @@ def dual_tool_kinematics(robot: DualArm, q: jax.Array) -> ToolKinematics:
     return ToolKinematics(*chain_kinematics(stack_chains(robot.arms), q, tool=True, world=True))
 
 
+@highest_precision
 def dual_grasp_kinematics(robot: DualArm, q: jax.Array) -> GraspKinematics:
     """Grasp kinematics (pure, unchecked; see ``DualArm.grasp_kinematics``).
 

@@ -16,7 +16,8 @@ constraints are (Eq. 4)
 with ``G_o^+ = G_o^T (G_o G_o^T)^-1`` (``G_o`` has full row rank: each ``G_i`` is invertible).
 ``J_e dq = G_o^T [dx_o; w_o]`` is exactly a rigid motion of both tools with the object, so
 ``J_c dq = 0`` keeps the tools rigidly spaced and ``J_o`` returns the object's twist; these
-define the feasible set of Eq. (5) together with the joint limits.
+define the feasible set of Eq. (5) together with the joint limits. ``G_o^+`` and the
+Jacobians' products are traced at ``HIGHEST`` precision (``jaxtoss._precision``).
 
 The grasp of a box of size ``(a, b, c)``: the left pad presses the box's +y face and the right
 pad its -y face, each pad's z axis pointing into the box and its x axis along the box's x:
@@ -30,6 +31,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from jaxtoss._precision import highest_precision
 
 __all__ = [
     "GRASP_ROTATIONS",
@@ -82,6 +85,7 @@ def grasp_matrix(p_contacts: jax.Array, p_object: jax.Array) -> jax.Array:
     return jnp.concatenate(blocks, axis=1)
 
 
+@highest_precision
 def grasp_pinv(grasp: jax.Array) -> jax.Array:
     """Right pseudo-inverse ``G^+ = G^T (G G^T)^-1`` of a full-row-rank grasp matrix.
 
@@ -94,6 +98,7 @@ def grasp_pinv(grasp: jax.Array) -> jax.Array:
     return jnp.linalg.solve(grasp @ grasp.T, grasp).T
 
 
+@highest_precision
 def grasp_jacobians(grasp: jax.Array, jac_e: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Object and contact-constraint Jacobians of Eq. (4).
 
@@ -110,6 +115,7 @@ def grasp_jacobians(grasp: jax.Array, jac_e: jax.Array) -> tuple[jax.Array, jax.
     return jac_o, jac_c
 
 
+@highest_precision
 def object_pose_from_tools(r_tools: jax.Array, p_tools: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Object frame of a bimanual grasp: at the midpoint of the tool points, oriented from the
     left tool through ``GRASP_ROTATIONS``.
@@ -125,6 +131,7 @@ def object_pose_from_tools(r_tools: jax.Array, p_tools: jax.Array) -> tuple[jax.
     return r_tools[0] @ offset.T, 0.5 * (p_tools[0] + p_tools[1])
 
 
+@highest_precision
 def box_grasp_poses(
     r_object: jax.Array, p_object: jax.Array, size: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
