@@ -25,6 +25,7 @@ Usage: ``python experiments/make_workspace.py n=4000 chunk=128``.
 
 from __future__ import annotations
 
+import collections
 import datetime
 import hashlib
 import json
@@ -108,13 +109,12 @@ def run(cfg: DictConfig) -> dict:
                    labeller=labeller, progress=lambda line: print(line, flush=True))
     wall = time.perf_counter() - t0
     data = W.split(data, float(cfg.heldout_fraction), int(cfg.split_seed))
-    names = [st.name for st in release.ReleaseStatus]
-    counts = np.bincount(data.status, minlength=len(names))
+    counts = collections.Counter(release.ReleaseStatus(int(st)).name for st in data.status)
     labelling = {
         "n": int(len(points)), "feasible_fraction": float(data.feasible.mean()),
         "seconds": round(data.seconds, 1), "seconds_this_run": round(wall, 1),
         "points_per_s": round(len(points) / max(data.seconds, 1e-9), 2),
-        "device": device_name, "statuses": {n: int(c) for n, c in zip(names, counts) if c},
+        "device": device_name, "statuses": dict(sorted(counts.items())),
         "solver": solver_state, "chunk": int(cfg.chunk), "tag": tag,
     }
     print("labels", json.dumps(labelling), flush=True)

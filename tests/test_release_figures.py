@@ -27,8 +27,9 @@ def test_figures_and_table_for_two_states(app, tmp_path):
     dq = 0.5 * robot.dq_max * np.sign(np.sin(np.arange(14.0)))
     _, pos = robot.object_pose(q)
     vel = np.asarray(robot.object_jacobian(q))[:3] @ dq
-    states = [R.ReleaseState(q, dq, np.asarray(pos), vel, np.bool_(ok), np.float32(err),
-                             np.int32(it), np.int32(st))
+    check = R.check_release(q, dq, np.array([0.8, 0.0, 0.25]), 0.0224)
+    states = [R.ReleaseState(q, dq, np.asarray(pos), vel, np.eye(3), np.zeros(3), np.bool_(ok),
+                             np.float32(err), np.int32(it), np.int32(st), check)
               for ok, err, it, st in ((True, 0.01, 7, R.ReleaseStatus.FEASIBLE),
                                       (False, 0.2, 60, R.ReleaseStatus.NOT_CONVERGED))]
     targets = np.array([[0.8, 0.0, 0.25], [0.9, 0.3, 0.25]])

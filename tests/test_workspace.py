@@ -213,8 +213,10 @@ class _StandIn:
         self.calls += 1
         self.rows.append(len(x))
         f = x[:, 0] < 0.8
-        return release.ReleaseState(None, None, None, None, f, np.where(f, 0.01, 1.0) * eta,
-                                    np.full(len(x), 7), np.where(f, 0, 1).astype(np.int32))
+        status = np.where(f, 0, int(release.ReleaseStatus.NO_FEASIBLE_VELOCITY))
+        return release.ReleaseState(None, None, None, None, None, None, f,
+                                    np.where(f, 0.01, 1.0) * eta, np.full(len(x), 7),
+                                    status.astype(np.int32), None)
 
 
 def test_label_resumes_from_chunk_files(tmp_path):
@@ -225,7 +227,7 @@ def test_label_resumes_from_chunk_files(tmp_path):
                     progress=lines.append)
     assert f.calls == 3 and f.rows == [4, 4, 4]  # last chunk padded to 4 rows
     np.testing.assert_array_equal(first.feasible, x[:, 0] < 0.8)
-    np.testing.assert_array_equal(first.status, np.where(x[:, 0] < 0.8, 0, 1))
+    np.testing.assert_array_equal(first.status, np.where(x[:, 0] < 0.8, 0, 101))
     assert first.points.shape == (10, 3) and not first.heldout.any()
     assert any("points/s" in s and "to go" in s for s in lines)
     assert len(list(tmp_path.glob("chunk_*.npz"))) == 3

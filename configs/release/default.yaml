@@ -6,6 +6,12 @@ plateau_iterations: 5        # stop after this many iterations of negligible cos
 plateau_tol: 0.01            # relative cost change counted as negligible
 landing_tol: 0.05            # m, accepted landing error under the exact free-flight model
 grasp_tol: 0.001             # largest accepted |J_c dq|_inf
+grasp_distance_tol: 0.001    # m, largest accepted | |p_R - p_L| - box width |
+grasp_rotation_tol: 0.008726646259971648  # rad (0.5 deg), pads' relative rotation vs the grasp's
+orientation_tol: 0.03490658503988659      # rad (2 deg), box orientation vs the requested one
+max_release_spin: 0.1        # rad/s, box angular speed at release (the paper: no rotation)
+projection_iterations: 2     # Gauss-Newton steps back onto the grasp per SQP iteration
+start_tol: 0.01              # m/rad, grasp error of q0 still counted as holding the box
 gamma: 0.8                   # feasibility vs minimum-velocity task (Eq. 29)
 kp: 6.0                      # Eq. 29 gains
 kd: 6.0

@@ -2,7 +2,9 @@
 
 Modules, one concept each: ``arm`` (one iiwa: pytree, FK, geometric Jacobians), ``loaders``
 (MJCF via mujoco, URDF via pytorch-kinematics), ``grasp`` (G_o, J_o, J_c), ``dual_arm`` (two
-arms and their grasp), ``scene`` (the MuJoCo scene with a configurable layout).
+arms and their grasp), ``closure`` (the grasp at the position level: the pads' pose error,
+projection onto the grasp, grasp IK, the measures of a held box), ``scene`` (the MuJoCo scene
+with a configurable layout).
 """
 
 from jaxtoss.robot.arm import (
@@ -22,6 +24,17 @@ from jaxtoss.robot.dual_arm import (
     ToolKinematics,
     dual_grasp_kinematics,
     dual_tool_kinematics,
+)
+from jaxtoss.robot.closure import (
+    PAPER_BOX_SIZE,
+    GraspMeasures,
+    default_start,
+    grasp_configuration,
+    grasp_error,
+    grasp_measures,
+    project_to_grasp,
+    relative_jacobian,
+    tool_pose_ik,
 )
 from jaxtoss.robot.grasp import (
     GRASP_ROTATIONS,
@@ -44,8 +57,14 @@ __all__ = [
     "DualArm",
     "GRASP_ROTATIONS",
     "GraspKinematics",
+    "GraspMeasures",
+    "PAPER_BOX_SIZE",
     "ToolKinematics",
     "box_grasp_poses",
+    "default_start",
+    "grasp_configuration",
+    "grasp_error",
+    "grasp_measures",
     "dual_grasp_kinematics",
     "dual_tool_kinematics",
     "flange_kinematics",
@@ -58,8 +77,11 @@ __all__ = [
     "load_scene",
     "make_arm",
     "object_pose_from_tools",
+    "project_to_grasp",
+    "relative_jacobian",
     "rpy_to_matrix",
     "scene_xml",
     "skew",
     "tool_kinematics",
+    "tool_pose_ik",
 ]
