@@ -1,0 +1,1 @@
+"""Motion generation (problem P3)."""

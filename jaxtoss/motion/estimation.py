@@ -1,0 +1,825 @@
+"""Target estimation: the tray on the conveyor, seen by motion capture (Sec. 6.2 and 7).
+
+The planner and the controller need the target's position ``x^t``, velocity ``xdot^t`` and
+average speed ``v_bar^t``: the state-to-go of Eq. 36-37 walks back from the intercept along
+``xdot^t / |xdot^t|`` by ``v_bar^t (L_r / v_bar^r + dt_ff)``, and the velocity modulation of
+Eq. 39 scales with ``v_bar^t``. Motion capture gives positions only (120 Hz, 1 mm per axis
+here); the controller runs at 200 Hz, so ``estimate`` predicts to any time between frames.
+
+Model. Per axis, a constant-velocity state (position, velocity) driven by white acceleration
+of spectral density ``q`` (``process_noise``): over ``dt``, ``F = [[1, dt], [0, 1]]`` and
+``Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]]``; the measurement is the position with variance
+``noise_std^2``. The axes are independent under this model, so the covariance is kept as three
+2x2 blocks (exactly the (6, 6) one without its zeros) and every update is closed-form
+(Joseph form, no matrix inverse). Timestamps are the frames' own: irregular spacing and
+missing frames are exact.
+
+How Savitzky-Golay and the Kalman filter combine, and why. Sec. 7 says only that "velocity
+information was estimated using a Savitzky-Golay smoother and a Kalman filter"; the authors'
+controller differentiates the target position with an order-3, 10-frame SG filter and smooths
+that derivative with a KF. Here the KF runs on the *raw* positions, and the SG fit is used
+where a model-free local fit is the right tool:
+
+* The KF on raw positions is the minimum-variance estimator of this model: at constant speed
+  it reaches the Cramer-Rao bound of a straight-line fit (0.87 mm/s per axis after 0.5 s of
+  1 mm noise at 120 Hz; measured 0.86 mm/s, ``tests/test_estimation.py``). SG outputs of
+  overlapping windows share 9 of their 10 frames; fed to a KF as independent measurements
+  they count each frame ten times, so the filter is overconfident and its gain is a tuning
+  knob rather than the model's.
+* The order-3 SG derivative at the newest frame is noisy: 0.11 m/s per mm of position noise
+  (the norm of its 10 coefficients), a third of the belt's 0.3 m/s, so it needs heavy
+  smoothing anyway; averaged as they are, its speeds ``|v|`` would overestimate the
+  ``v_bar^t`` of Eq. 37 by 0.04 m/s at 0.3 m/s and 0.10 m/s at 0.1 m/s (the noise of the
+  other two axes adds to the norm).
+* The outlier gate needs a raw innovation with a known covariance: a chi-square test with 3
+  degrees of freedom on ``y^T S^-1 y`` (``gate``). An outlier that enters an SG window
+  corrupts the next ten outputs instead.
+* The SG fit (``savgol_fit``, a weighted least-squares polynomial over the window at any
+  time; it equals ``scipy.signal.savgol_filter`` on a regular window) serves two purposes.
+  (1) Re-acquisition: after ``reacquire_frames`` (N = 8) consecutive gated frames, they are
+  fitted by a local straight line (the order-1 SG fit of those N frames). If every frame lies
+  within the gate of that line they are a real change, not scattered outliers, and the
+  filter restarts from the fit: with its own velocity kept when the line's velocity agrees
+  with it within the gate (a tray displaced along the belt: the belt's speed is unchanged),
+  else with the line's position and velocity and their least-squares covariance (the belt
+  sped up, stopped or reversed). A jump is followed on its 8th frame (58 ms after the first
+  displaced one); a speed step of 0.15 m/s leaves the gate within a few frames and is
+  re-acquired about 0.1 s after it. (2) ``window_fit``: the authors' order-3, 10-frame SG
+  position and velocity of the frames in use, a model-free cross-check of the KF (and for
+  figures).
+
+Average speed (Eq. 37): ``v_bar^t`` is "approximated from velocity measurements over a time
+window" (Sec. 6.2): here the mean of the filtered speeds ``|v|`` after the frames of the last
+``average_window`` seconds (0.5 s), recorded once the filter is out of its warm-up. It equals
+the current speed at constant speed, and averages a perturbed belt over the window.
+
+Bad frames never reach the estimate. A frame is skipped (``valid=False``, non-finite position
+or time, or a time not after the previous frame's) or gated out, and counted; the status is
+WARMING_UP for the first ``warmup_frames`` frames after a (re)start and STALE after
+``max_consecutive_misses`` frames (or that long in time) without a used one. Outputs are
+always finite: "unknown" is a large finite variance with a status, never NaN.
+
+The process noise trades noise at constant speed for lag under continuous acceleration: the
+default ``q = 3e-6 m^2/s^3`` gives 0.5 mm/s of velocity noise at constant speed and leaves
+speed *steps* to the re-acquisition; a belt whose speed oscillates (the paper's 1 Hz, 0.15
+m/s perturbation) is followed with a lag (velocity error 68 mm/s RMS; 38 and 33 mm/s with
+``q`` of 3e-3 and 3e-2, at 6.5 and 15 mm/s of noise at constant speed). ``docs/estimation.md``
+has the measurements.
+
+Precision: float32 by default, float64 under ``jax_enable_x64`` (the dtype of the state
+follows ``init``'s position or ``dtype``). In float32 keep timestamps small (seconds since the
+episode's start): at 1000 s their spacing is 6e-5 s, under 1 % of a frame. The kernels are
+traced at HIGHEST matmul precision (``jaxtoss._precision``; only the SG fit has products).
+
+One target per call: batch with ``jax.vmap``. The public functions check their arguments
+eagerly (``ValueError`` naming the argument) and jit themselves with the config static; inside
+a caller's jit or vmap they are inlined. ``filter_track`` runs a whole track in one
+``lax.scan`` (tests, figures).
+
+References:
+  M. Bombile, A. Billard, "Bimanual dynamic grabbing and tossing of objects onto a moving
+  target", Sec. 6.2 (Eq. 36-37), Sec. 6.3 (Eq. 39), Sec. 7 (sensing). A. Savitzky, M. J. E.
+  Golay, "Smoothing and differentiation of data by simplified least squares procedures",
+  Anal. Chem. 36 (1964).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxtoss import status as _status
+from jaxtoss._checks import check_array, is_traced
+from jaxtoss._precision import highest_precision
+
+__all__ = [
+    "COUNTERS",
+    "EstimatorConfig",
+    "EstimatorState",
+    "EstimatorStatus",
+    "TargetEstimate",
+    "estimate",
+    "filter_track",
+    "init",
+    "savgol_fit",
+    "update",
+    "window_fit",
+]
+
+#: Variance (m^2) reported for the position before any frame was used: a finite placeholder
+#: for "unknown" (the status says WARMING_UP).
+UNKNOWN_POSITION_VARIANCE = 1.0e6
+
+
+@_status.register({
+    "WARMING_UP": "target estimator warming up: fewer than warmup_frames frames used since it "
+                  "(re)started (none at all: the estimate is a placeholder)",
+    "STALE": "target estimate stale: no frame used for max_consecutive_misses frames (missing, "
+             "non-finite or gated out); the estimate is an extrapolation",
+    "INVALID_INPUT": "target estimator: non-finite query time or initial position/time; the "
+                     "outputs are the last finite values",
+})
+class EstimatorStatus(enum.IntEnum):
+    """Whether a target estimate can be used (``TargetEstimate.status``, codes 401-499)."""
+
+    OK = 0
+    WARMING_UP = 401  # fewer than ``warmup_frames`` frames used since the (re)start
+    STALE = 402  # ``max_consecutive_misses`` frames (or that long) without a used frame
+    INVALID_INPUT = 403  # non-finite query time, or non-finite ``init`` position/time
+
+
+@dataclasses.dataclass(frozen=True)
+class EstimatorConfig:
+    """Settings of the target estimator (hashable: static under jit); the one source of defaults.
+
+    Rate, noise and the SG window and order are those of the issue and of the authors'
+    controller (``reference/motion.md``); the rest are this module's choices (module docstring).
+
+    Attributes:
+      rate: nominal motion-capture rate (Hz); sets the buffer of the average speed and the time
+        after which an estimate is STALE. Timestamps themselves may be irregular.
+      noise_std: measurement noise, standard deviation per axis (m).
+      sg_window: Savitzky-Golay window (frames), the authors' 10 for the target position.
+      sg_order: Savitzky-Golay polynomial order, the authors' 3.
+      process_noise: spectral density ``q`` of the white acceleration driving the
+        constant-velocity model (m^2/s^3), per axis. Larger tracks speed changes faster and is
+        noisier at constant speed (see ``docs/estimation.md``).
+      initial_velocity_std: prior standard deviation of the velocity when the filter starts at
+        its first frame (m/s); the belt's range is 0.05-1.5 m/s.
+      gate: chi-square threshold (3 dof) on a frame's normalized innovation squared; a frame
+        beyond it is rejected as an outlier. 16.27 is the 99.9% quantile; ``inf`` disables the
+        gate (and re-acquisition).
+      reacquire_frames: N; after N consecutive gated frames that lie on one straight line
+        within the gate (a real jump or a speed change, not scattered outliers) the filter
+        restarts from them; a jump is followed N frames after it.
+      average_window: window of the average speed ``v_bar^t`` of Eq. 37 (s).
+      warmup_frames: frames used since the (re)start before the status is OK.
+      max_consecutive_misses: after this many consecutive frames without a used one (missing,
+        non-finite or gated out), or this many frame periods ``1 / rate`` without one, the
+        estimate is STALE.
+    """
+
+    rate: float = 120.0
+    noise_std: float = 1.0e-3
+    sg_window: int = 10
+    sg_order: int = 3
+    process_noise: float = 3.0e-6
+    initial_velocity_std: float = 1.5
+    gate: float = 16.27
+    reacquire_frames: int = 8
+    average_window: float = 0.5
+    warmup_frames: int = 10
+    max_consecutive_misses: int = 30
+
+    def __post_init__(self):
+        def positive(name, allow_inf=False):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v > 0 and (allow_inf or math.isfinite(v))):
+                raise ValueError(f"{name}: expected a positive number, got {v!r}")
+
+        for name in ("rate", "noise_std", "process_noise", "initial_velocity_std",
+                     "average_window"):
+            positive(name)
+        positive("gate", allow_inf=True)
+        for name in ("sg_window", "sg_order", "reacquire_frames", "warmup_frames",
+                     "max_consecutive_misses"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool):
+                raise ValueError(f"{name}: expected an int, got {v!r}")
+        if self.sg_order < 0:
+            raise ValueError(f"sg_order: expected >= 0, got {self.sg_order}")
+        if self.sg_window < self.sg_order + 1:
+            raise ValueError(f"sg_window: expected >= sg_order + 1 = {self.sg_order + 1}, "
+                             f"got {self.sg_window}")
+        if self.reacquire_frames < 3:
+            raise ValueError(f"reacquire_frames: expected >= 3, got {self.reacquire_frames}")
+        if self.warmup_frames < 1:
+            raise ValueError(f"warmup_frames: expected >= 1, got {self.warmup_frames}")
+        if self.max_consecutive_misses < 1:
+            raise ValueError("max_consecutive_misses: expected >= 1, got "
+                             f"{self.max_consecutive_misses}")
+
+    @property
+    def buffer_length(self) -> int:
+        """Frames kept in the ring buffer: the SG window and the re-acquisition frames."""
+        return max(self.sg_window, self.reacquire_frames)
+
+    @property
+    def speed_buffer_length(self) -> int:
+        """Speeds kept for the average speed: ``average_window`` at ``rate``."""
+        return max(1, math.ceil(self.average_window * self.rate - 1e-9))
+
+
+#: Order of ``EstimatorState.counters``.
+COUNTERS = ("status", "used", "skipped", "rejected", "reacquisitions", "frames_since_start",
+            "consecutive_misses", "consecutive_rejections")
+_C = {name: i for i, name in enumerate(COUNTERS)}
+
+
+class EstimatorState(NamedTuple):
+    """The estimator between two frames (a pytree of 7 arrays; one target).
+
+    Few leaves, because a jitted call pays for each one; the properties name their parts.
+
+    Attributes:
+      frames: (L, 4) time (s) and measured position (m) of the last ``L =
+        config.buffer_length`` finite frames, oldest first (0 in empty slots).
+      frame_used: (L,) bool, the frame is part of the current track (used by the Kalman
+        filter, or re-acquired); the Savitzky-Golay window reads only these.
+      mean: (6,) Kalman mean, position then velocity, at ``update_time`` (m, m/s).
+      covariance: (3, 2, 2) Kalman covariance of (position, velocity) for each axis; the model
+        keeps the axes independent, so this is the (6, 6) covariance without its zeros.
+      clock: (2,) ``update_time``, the time of ``mean`` (the last used frame; the ``init``
+        time before any), and ``last_frame_time``, the newest finite frame's (-inf before
+        any; a frame not after it is skipped).
+      speeds: (M, 3) time (s), filtered speed ``|v|`` (m/s) and 1 (0 in empty slots) after
+        each used frame past the warm-up, for the last ``M = config.speed_buffer_length``
+        such frames.
+      counters: (8,) int32, in the order of ``COUNTERS``: ``status`` (``EstimatorStatus``
+        after the last frame); ``used`` (frames used in all); ``skipped`` (non-finite,
+        ``valid=False``, or not after the previous frame); ``rejected`` (gated out and never
+        used: re-acquired frames move from ``rejected`` to ``used``, so ``used + skipped +
+        rejected`` is the number of frames passed); ``reacquisitions`` (restarts from
+        consistent gated frames); ``frames_since_start`` (used since the (re)start);
+        ``consecutive_misses`` (frames since the last used one); ``consecutive_rejections``
+        (gated frames since the last used one).
+    """
+
+    frames: jax.Array
+    frame_used: jax.Array
+    mean: jax.Array
+    covariance: jax.Array
+    clock: jax.Array
+    speeds: jax.Array
+    counters: jax.Array
+
+    @property
+    def frame_times(self):
+        """(L,) times of the buffered frames."""
+        return self.frames[..., 0]
+
+    @property
+    def frame_positions(self):
+        """(L, 3) positions of the buffered frames."""
+        return self.frames[..., 1:]
+
+    @property
+    def update_time(self):
+        """() time of the Kalman mean."""
+        return self.clock[..., 0]
+
+    @property
+    def last_frame_time(self):
+        """() time of the newest finite frame (-inf before any)."""
+        return self.clock[..., 1]
+
+    @property
+    def started(self):
+        """() bool, the filter has used a frame."""
+        return self.used > 0
+
+    status = property(lambda self: self.counters[..., _C["status"]],
+                      doc="() int32 ``EstimatorStatus`` after the last frame.")
+    used = property(lambda self: self.counters[..., _C["used"]], doc="() frames used.")
+    skipped = property(lambda self: self.counters[..., _C["skipped"]], doc="() frames skipped.")
+    rejected = property(lambda self: self.counters[..., _C["rejected"]],
+                        doc="() frames gated out and never used.")
+    reacquisitions = property(lambda self: self.counters[..., _C["reacquisitions"]],
+                              doc="() restarts from consistent gated frames.")
+    frames_since_start = property(lambda self: self.counters[..., _C["frames_since_start"]],
+                                  doc="() frames used since the (re)start.")
+    consecutive_misses = property(lambda self: self.counters[..., _C["consecutive_misses"]],
+                                  doc="() frames since the last used one.")
+    consecutive_rejections = property(
+        lambda self: self.counters[..., _C["consecutive_rejections"]],
+        doc="() gated frames since the last used one.")
+
+
+class TargetEstimate(NamedTuple):
+    """The target's state predicted to a query time.
+
+    Attributes:
+      position: (3,) position (m).
+      velocity: (3,) velocity (m/s).
+      average_speed: () mean of the filtered speeds after the frames of the last
+        ``average_window`` seconds, ``v_bar^t`` of Eq. 37 (m/s); the current speed when the
+        window holds none.
+      covariance: (6, 6) covariance of (position, velocity).
+      status: () int32 ``EstimatorStatus``.
+    """
+
+    position: jax.Array
+    velocity: jax.Array
+    average_speed: jax.Array
+    covariance: jax.Array
+    status: jax.Array
+
+
+# --------------------------------------------------------------------------------------------
+# Kernels.
+
+
+@highest_precision
+def _savgol_fit(times, values, weights, t_eval, order: int):
+    """Savitzky-Golay smoothing: weighted least-squares polynomial of a window, at one time.
+
+    On a regular window with unit weights, the value at the last sample equals
+    ``scipy.signal.savgol_filter(values, W, order, mode="interp")[-1]`` and the derivative the
+    same with ``deriv=1, delta=dt``. Irregular times and zero weights (missing frames) are
+    allowed; with ``n`` positive weights the order drops to ``min(order, n - 1)``.
+
+    Args:
+      times: (W,) sample times (s); only those with a positive weight are read.
+      values: (W, D) samples.
+      weights: (W,) non-negative weights (0: not a sample).
+      t_eval: () time at which the polynomial is evaluated.
+      order: static polynomial order, >= 0.
+
+    Returns:
+      ``(value, derivative)``: (D,) polynomial and its time derivative at ``t_eval``; zeros
+      when no weight is positive.
+
+    Single instance; batch with ``jax.vmap``.
+    """
+    times = jnp.asarray(times)
+    values = jnp.asarray(values)
+    dtype = values.dtype
+    w = jnp.asarray(weights, dtype)
+    on = w > 0
+    n = jnp.sum(on)
+    t_eval = jnp.asarray(t_eval, dtype)
+    # Centre and scale the window to [-1, 1] for a well-conditioned Gram matrix.
+    t_lo = jnp.min(jnp.where(on, times, jnp.inf))
+    t_hi = jnp.max(jnp.where(on, times, -jnp.inf))
+    centre = jnp.where(n > 0, 0.5 * (t_lo + t_hi), t_eval)
+    half = jnp.where(n > 1, 0.5 * (t_hi - t_lo), 1.0)
+    half = jnp.where(half > 0, half, 1.0)
+    s = jnp.where(on, (times - centre) / half, 0.0)
+    powers = jnp.arange(order + 1)
+    vander = s[:, None] ** powers  # (W, k)
+    gram = vander.T @ (w[:, None] * vander)
+    rhs = vander.T @ (w[:, None] * values)
+    keep = powers < n  # order drops to n - 1 with n samples
+    both = keep[:, None] & keep[None, :]
+    gram = jnp.where(both, gram, jnp.eye(order + 1, dtype=dtype))
+    rhs = jnp.where(keep[:, None], rhs, 0.0)
+    coef = jnp.linalg.solve(gram, rhs)  # (k, D)
+    se = (t_eval - centre) / half
+    basis = se ** powers
+    dbasis = jnp.where(powers > 0, powers * se ** jnp.maximum(powers - 1, 0), 0.0)
+    value = basis @ coef
+    deriv = (dbasis @ coef) / half
+    return value, deriv
+
+
+def _predict(mean, cov, dt, q):
+    """Constant-velocity prediction by ``dt`` (either sign) under white acceleration ``q``."""
+    p, v = mean[:3], mean[3:]
+    a = jnp.abs(dt)
+    p00, p01, p11 = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
+    n00 = p00 + 2.0 * dt * p01 + dt * dt * p11 + q * a ** 3 / 3.0
+    n01 = p01 + dt * p11 + q * dt * a / 2.0
+    n11 = p11 + q * a
+    return jnp.concatenate([p + v * dt, v]), _pack(n00, n01, n11)
+
+
+def _pack(c00, c01, c11):
+    """(3, 2, 2) per-axis covariance from its three entries."""
+    return jnp.stack([jnp.stack([c00, c01], -1), jnp.stack([c01, c11], -1)], -2)
+
+
+def _kf_update(mean_p, cov_p, y, r):
+    """Kalman update with a position measurement (innovation ``y``), Joseph form per axis."""
+    p00, p01, p11 = cov_p[:, 0, 0], cov_p[:, 0, 1], cov_p[:, 1, 1]
+    s = p00 + r
+    k0, k1 = p00 / s, p01 / s
+    mean = mean_p + jnp.concatenate([k0 * y, k1 * y])
+    a = 1.0 - k0
+    n00 = a * a * p00 + k0 * k0 * r
+    n01 = a * (p01 - k1 * p00) + k0 * k1 * r
+    n11 = k1 * k1 * p00 - 2.0 * k1 * p01 + p11 + k1 * k1 * r
+    return mean, _pack(n00, n01, n11)
+
+
+def _reacquire(times, positions, t, mean_p, cov_p, r, gate):
+    """Restart from N consecutive gated frames, if they lie on one line within the gate.
+
+    The frames are fitted twice: a free straight line (position and velocity), and a
+    position offset with the filter's velocity kept (a jump of the tray along the belt leaves
+    the belt's speed alone). They are *consistent* when each frame lies within the gate of
+    the free line; the filter's velocity is kept when the free line's velocity differs from
+    it by less than the gate (Mahalanobis, 3 dof), else the free line is taken.
+
+    Returns:
+      ``(mean (6,), covariance (3, 2, 2), consistent (), kept_velocity ())`` at time ``t``.
+    """
+    tau = times - t  # (N,) <= 0
+    tau_bar = jnp.mean(tau)
+    dtau = tau - tau_bar
+    s_tt = jnp.maximum(jnp.sum(dtau * dtau), jnp.finfo(tau.dtype).tiny)
+    z_bar = jnp.mean(positions, axis=0)  # (3,)
+    n = tau.shape[0]
+    v1 = jnp.sum(dtau[:, None] * (positions - z_bar), axis=0) / s_tt  # (3,)
+    p1 = z_bar - v1 * tau_bar
+    resid = positions - p1 - tau[:, None] * v1
+    consistent = jnp.all(jnp.sum(resid * resid, axis=1) / r <= gate)
+    v_kf = mean_p[3:]
+    p11 = cov_p[:, 1, 1]
+    d = v1 - v_kf
+    keep = jnp.sum(d * d / (r / s_tt + p11)) <= gate
+    # Free line: least-squares covariance.
+    var_v1 = r / s_tt
+    free_cov = _pack(jnp.full(3, r / n) + tau_bar ** 2 * var_v1, jnp.full(3, -tau_bar * var_v1),
+                     jnp.full(3, var_v1))
+    # Jump: offset with the filter's velocity (and its variance).
+    p0 = z_bar - v_kf * tau_bar
+    jump_cov = _pack(r / n + tau_bar ** 2 * p11, -tau_bar * p11, p11)
+    mean = jnp.where(keep, jnp.concatenate([p0, v_kf]), jnp.concatenate([p1, v1]))
+    cov = jnp.where(keep, jump_cov, free_cov)
+    return mean, cov, consistent, keep
+
+
+def _shift_in(buffer, value, push):
+    """Drop the oldest entry and append ``value`` when ``push``."""
+    shifted = jnp.concatenate([buffer[1:], jnp.asarray(value, buffer.dtype)[None]], axis=0)
+    return jnp.where(push, shifted, buffer)
+
+
+def _empty_state(config: EstimatorConfig, time, dtype) -> EstimatorState:
+    n_buf, n_speed = config.buffer_length, config.speed_buffer_length
+    i32 = jnp.int32
+    time = jnp.asarray(time, dtype)
+    cov = _pack(jnp.full(3, UNKNOWN_POSITION_VARIANCE, dtype), jnp.zeros(3, dtype),
+                jnp.full(3, config.initial_velocity_std ** 2, dtype))
+    status = jnp.where(jnp.isfinite(time), EstimatorStatus.WARMING_UP,
+                       EstimatorStatus.INVALID_INPUT)
+    counters = jnp.zeros(len(COUNTERS), i32).at[_C["status"]].set(status)
+    return EstimatorState(
+        frames=jnp.zeros((n_buf, 4), dtype),
+        frame_used=jnp.zeros(n_buf, bool),
+        mean=jnp.zeros(6, dtype),
+        covariance=cov,
+        clock=jnp.stack([jnp.where(jnp.isfinite(time), time, 0.0).astype(dtype),
+                         jnp.asarray(-jnp.inf, dtype)]),
+        speeds=jnp.zeros((n_speed, 3), dtype),
+        counters=counters,
+    )
+
+
+@highest_precision
+def _update(state: EstimatorState, measurement, time, valid, config: EstimatorConfig):
+    dtype = state.mean.dtype
+    i32 = jnp.int32
+    r = config.noise_std ** 2
+    q = config.process_noise
+    n_re = config.reacquire_frames
+    z = jnp.asarray(measurement, dtype)
+    t = jnp.asarray(time, dtype)
+    finite = (jnp.asarray(valid, bool) & jnp.all(jnp.isfinite(z)) & jnp.isfinite(t)
+              & (t > state.last_frame_time))
+    t = jnp.where(finite, t, state.update_time)
+
+    mean_p, cov_p = _predict(state.mean, state.covariance, t - state.update_time, q)
+    z = jnp.where(finite, z, mean_p[:3])  # nothing non-finite goes further
+    y = z - mean_p[:3]
+    nis = jnp.sum(y * y / (cov_p[:, 0, 0] + r))
+    gated = state.started & ~(nis <= config.gate)
+    start = finite & ~state.started
+    accept = finite & state.started & ~gated
+    reject = finite & gated
+    used_now = start | accept
+
+    mean_u, cov_u = _kf_update(mean_p, cov_p, y, r)
+    mean_0 = jnp.concatenate([z, jnp.zeros(3, dtype)])
+    cov_0 = _pack(jnp.full(3, r, dtype), jnp.zeros(3, dtype),
+                  jnp.full(3, config.initial_velocity_std ** 2, dtype))
+
+    frames = _shift_in(state.frames, jnp.concatenate([t[None], z]), finite)
+    frame_times, frame_positions = frames[:, 0], frames[:, 1:]
+    frame_used = _shift_in(state.frame_used, used_now, finite)
+
+    n_rejections = state.consecutive_rejections + reject.astype(i32)
+    mean_r, cov_r, consistent, _ = _reacquire(
+        frame_times[-n_re:], frame_positions[-n_re:], t, mean_p, cov_p, r, config.gate)
+    reacq = reject & (n_rejections >= n_re) & consistent
+    frame_used = jnp.where(reacq, jnp.arange(frame_used.shape[0]) >= frame_used.shape[0]
+                           - n_re, frame_used)
+
+    mean = jnp.where(reacq, mean_r, jnp.where(accept, mean_u,
+                                              jnp.where(start, mean_0, state.mean)))
+    cov = jnp.where(reacq, cov_r, jnp.where(accept, cov_u,
+                                            jnp.where(start, cov_0, state.covariance)))
+    fresh = used_now | reacq
+    frames_since_start = jnp.where(
+        start, 1, jnp.where(reacq, n_re, state.frames_since_start + accept.astype(i32)))
+    frames_since_start = frames_since_start.astype(i32)
+    consecutive_misses = jnp.where(fresh, 0, state.consecutive_misses + 1).astype(i32)
+
+    push_speed = fresh & (frames_since_start >= config.warmup_frames)
+    speed = jnp.sqrt(jnp.sum(mean[3:] ** 2))
+
+    stale = consecutive_misses >= config.max_consecutive_misses
+    warming = ~(state.started | start) | (frames_since_start < config.warmup_frames)
+    status = jnp.where(stale, EstimatorStatus.STALE,
+                       jnp.where(warming, EstimatorStatus.WARMING_UP,
+                                 EstimatorStatus.OK)).astype(i32)
+    counters = jnp.stack([
+        status,
+        state.used + used_now.astype(i32) + n_re * reacq.astype(i32),
+        state.skipped + (~finite).astype(i32),
+        state.rejected + reject.astype(i32) - n_re * reacq.astype(i32),
+        state.reacquisitions + reacq.astype(i32),
+        frames_since_start,
+        consecutive_misses,
+        jnp.where(fresh, 0, n_rejections),
+    ]).astype(i32)
+    return EstimatorState(
+        frames=frames,
+        frame_used=frame_used,
+        mean=mean,
+        covariance=cov,
+        clock=jnp.stack([jnp.where(fresh, t, state.update_time),
+                         jnp.where(finite, t, state.last_frame_time)]),
+        speeds=_shift_in(state.speeds, jnp.stack([t, speed, jnp.ones((), dtype)]), push_speed),
+        counters=counters,
+    )
+
+
+@highest_precision
+def _estimate(state: EstimatorState, time, config: EstimatorConfig) -> TargetEstimate:
+    dtype = state.mean.dtype
+    t = jnp.asarray(time, dtype)
+    finite = jnp.isfinite(t)
+    t = jnp.where(finite, t, state.update_time)
+    dt = t - state.update_time
+    mean, cov = _predict(state.mean, state.covariance, dt, config.process_noise)
+    velocity = mean[3:]
+    w = jnp.where(state.speeds[:, 0] > t - config.average_window, state.speeds[:, 2], 0.0)
+    total = jnp.sum(w)
+    average = jnp.where(total > 0,
+                        jnp.sum(w * state.speeds[:, 1]) / jnp.where(total > 0, total, 1.0),
+                        jnp.sqrt(jnp.sum(velocity ** 2)))
+    c00, c01, c11 = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
+    covariance = jnp.block([[jnp.diag(c00), jnp.diag(c01)], [jnp.diag(c01), jnp.diag(c11)]])
+    late = dt * config.rate > config.max_consecutive_misses
+    status = jnp.where(~finite, EstimatorStatus.INVALID_INPUT,
+                       jnp.where(late | (state.status == EstimatorStatus.STALE),
+                                 EstimatorStatus.STALE, state.status))
+    return TargetEstimate(position=mean[:3], velocity=velocity,
+                          average_speed=average.astype(dtype), covariance=covariance,
+                          status=jnp.asarray(status, jnp.int32))
+
+
+# --------------------------------------------------------------------------------------------
+# Public API.
+
+
+def _float_dtype(value):
+    if value is not None:
+        dt = jnp.asarray(value).dtype
+        if jnp.issubdtype(dt, jnp.floating):
+            return dt
+    return jnp.zeros(()).dtype
+
+
+def _check_config(config):
+    if not isinstance(config, EstimatorConfig):
+        raise ValueError(f"config: expected an EstimatorConfig, got {type(config).__name__}")
+
+
+def _check_shape(name, value, shape):
+    if not is_traced(value):
+        check_array(name, value, finite=False)
+        if np.shape(value) != shape:
+            raise ValueError(f"{name}: expected shape {shape}, got {np.shape(value)} "
+                             "(one target per call: batch with jax.vmap)")
+
+
+def _init(config, position, time, dtype):
+    state = _empty_state(config, time, dtype)
+    if position is None:
+        return state
+    z = jnp.asarray(position, dtype)
+    t = jnp.asarray(time, dtype)
+    ok = jnp.all(jnp.isfinite(z)) & jnp.isfinite(t)
+    state = _update(state, z, t, True, config)
+    status = jnp.where(ok, state.status, EstimatorStatus.INVALID_INPUT)
+    return state._replace(counters=state.counters.at[_C["status"]].set(status))
+
+
+def _window_fit(state, config):
+    w = config.sg_window
+    times = state.frame_times[-w:]
+    used = state.frame_used[-w:]
+    any_used = jnp.any(used)
+    t_last = jnp.where(any_used, jnp.max(jnp.where(used, times, -jnp.inf)), state.update_time)
+    pos, vel = _savgol_fit(times, state.frame_positions[-w:], used.astype(state.mean.dtype),
+                           t_last, config.sg_order)
+    return (jnp.where(any_used, pos, state.mean[:3]), jnp.where(any_used, vel, state.mean[3:]))
+
+
+def _filter_track(times, measurements, valid, config, return_state):
+    first = jnp.where(jnp.isfinite(times[0]), times[0], 0.0)
+    state = _empty_state(config, first, measurements.dtype)
+
+    def step(s, frame):
+        t, z, ok = frame
+        s = _update(s, z, t, ok, config)
+        return s, _estimate(s, t, config)
+
+    final, estimates = jax.lax.scan(step, state, (times, measurements, valid))
+    return (estimates, final) if return_state else estimates
+
+
+# The public functions check eagerly, then call these (jit at the public boundary; inside a
+# caller's jit or vmap they are inlined).
+_init_jit = jax.jit(_init, static_argnames=("config", "dtype"))
+_update_jit = jax.jit(_update, static_argnames="config")
+_estimate_jit = jax.jit(_estimate, static_argnames="config")
+_window_fit_jit = jax.jit(_window_fit, static_argnames="config")
+_savgol_fit_jit = jax.jit(_savgol_fit, static_argnames="order")
+_filter_track_jit = jax.jit(_filter_track, static_argnames=("config", "return_state"))
+
+
+def savgol_fit(times, values, weights, t_eval, order: int):
+    """Savitzky-Golay smoothing: weighted least-squares polynomial of a window, at one time.
+
+    On a regular window with unit weights, the value at the last sample equals
+    ``scipy.signal.savgol_filter(values, W, order, mode="interp")[-1]`` and the derivative the
+    same with ``deriv=1, delta=dt``. Irregular times and zero weights (missing frames) are
+    allowed; with ``n`` positive weights the order drops to ``min(order, n - 1)``.
+
+    Args:
+      times: (W,) sample times (s); only those with a positive weight are read.
+      values: (W, D) samples.
+      weights: (W,) non-negative weights (0: not a sample).
+      t_eval: () time at which the polynomial is evaluated.
+      order: static polynomial order, >= 0.
+
+    Returns:
+      ``(value, derivative)``: (D,) polynomial and its time derivative at ``t_eval``; zeros
+      when no weight is positive.
+
+    Raises:
+      ValueError: (eagerly) inconsistent shapes or a negative order.
+
+    Single instance; batch with ``jax.vmap``.
+    """
+    if not isinstance(order, int) or order < 0:
+        raise ValueError(f"order: expected an int >= 0, got {order!r}")
+    if not is_traced(times, values, weights):
+        shapes = [np.shape(a) for a in (times, values, weights)]
+        n = shapes[0][0] if len(shapes[0]) == 1 else -1
+        if n < 1 or len(shapes[1]) != 2 or shapes[1][0] != n or shapes[2] != (n,):
+            raise ValueError("times, values, weights: expected shapes (W,), (W, D), (W,), got "
+                             + ", ".join(map(str, shapes)))
+    return _savgol_fit_jit(times, values, weights, t_eval, order=order)
+
+
+def init(config: EstimatorConfig, position=None, time=0.0, *, dtype=None) -> EstimatorState:
+    """A fresh estimator, optionally started at a first measured position.
+
+    Args:
+      config: ``EstimatorConfig``.
+      position: (3,) first measured position (m), or None: the filter starts at the first
+        finite frame given to ``update``.
+      time: () time of ``position``, or the start of the staleness clock when None (s).
+      dtype: float dtype of the state; default that of ``position``, else JAX's default float.
+
+    Returns:
+      ``EstimatorState``; status WARMING_UP, or INVALID_INPUT for a non-finite position or
+      time (then no frame is used).
+
+    Raises:
+      ValueError: (eagerly) a wrong config or shape.
+
+    Single instance; batch with ``jax.vmap``.
+    """
+    _check_config(config)
+    _check_shape("time", time, ())
+    if position is not None:
+        _check_shape("position", position, (3,))
+    dtype = jnp.dtype(dtype) if dtype is not None else _float_dtype(position)
+    return _init_jit(config, position, time, dtype=dtype)
+
+
+def update(state: EstimatorState, measurement, time, config: EstimatorConfig, valid=True
+           ) -> EstimatorState:
+    """Fold one motion-capture frame into the estimate.
+
+    A frame is *skipped* (counted in ``skipped``, nothing else changes) when ``valid`` is
+    False, the measurement or time is not finite, or its time is not after the previous
+    finite frame's. The first frame starts the filter. Then a frame is *gated* when its
+    normalized innovation squared exceeds ``config.gate``: it is counted in ``rejected``,
+    kept in the buffer, and the filter is unchanged, unless it completes
+    ``reacquire_frames`` consecutive gated frames on one line: then the filter restarts from
+    them (``reacquisitions``). Otherwise the frame updates the Kalman filter.
+
+    Args:
+      state: ``EstimatorState``.
+      measurement: (3,) measured position (m); may be non-finite (skipped).
+      time: () its timestamp (s); irregular spacing is fine.
+      config: ``EstimatorConfig`` (static under jit).
+      valid: () bool, False for a missing frame.
+
+    Returns:
+      The new ``EstimatorState``. Never raises inside jit; no NaN enters the state.
+
+    Raises:
+      ValueError: (eagerly) a wrong config or shape.
+
+    Single instance; batch with ``jax.vmap``.
+    """
+    _check_config(config)
+    _check_shape("measurement", measurement, (3,))
+    _check_shape("time", time, ())
+    return _update_jit(state, measurement, time, valid, config=config)
+
+
+def estimate(state: EstimatorState, time, config: EstimatorConfig) -> TargetEstimate:
+    """The target's position, velocity and average speed predicted to ``time``.
+
+    The Kalman mean and covariance are predicted from the last used frame to ``time`` (the
+    controller's clock, 200 Hz, between the 120 Hz frames; a time before the last frame
+    predicts backwards). The status is the state's, STALE when ``time`` is more than
+    ``max_consecutive_misses / rate`` after the last used frame, INVALID_INPUT for a
+    non-finite time (then the estimate is the one at the last used frame).
+
+    Args:
+      state: ``EstimatorState``.
+      time: () query time (s).
+      config: ``EstimatorConfig`` (static under jit).
+
+    Returns:
+      ``TargetEstimate``.
+
+    Raises:
+      ValueError: (eagerly) a wrong config or shape.
+
+    Single instance; batch with ``jax.vmap``.
+    """
+    _check_config(config)
+    _check_shape("time", time, ())
+    return _estimate_jit(state, time, config=config)
+
+
+def window_fit(state: EstimatorState, config: EstimatorConfig):
+    """Savitzky-Golay fit of the used frames among the last ``sg_window`` frames.
+
+    Args:
+      state: ``EstimatorState``.
+      config: ``EstimatorConfig`` (static under jit).
+
+    Returns:
+      ``(position, velocity)``: (3,) each, the order-``sg_order`` local polynomial and its
+      derivative at the newest used frame of the window; the Kalman mean when it holds none.
+
+    Single instance; batch with ``jax.vmap``.
+    """
+    _check_config(config)
+    return _window_fit_jit(state, config=config)
+
+
+def filter_track(times, measurements, config: EstimatorConfig, valid=None, *,
+                 return_state: bool = False):
+    """Run the estimator over a whole track (``lax.scan``): the estimate after each frame.
+
+    Args:
+      times: (T,) frame times (s).
+      measurements: (T, 3) measured positions (m); non-finite frames are skipped.
+      config: ``EstimatorConfig`` (static under jit).
+      valid: (T,) bool, False for missing frames; all True if None.
+      return_state: static; also return the final ``EstimatorState``.
+
+    Returns:
+      ``TargetEstimate`` with a leading (T,) axis, estimated at each frame's time after that
+      frame (INVALID_INPUT where that time is not finite); with ``return_state``,
+      ``(estimates, final_state)``.
+
+    Raises:
+      ValueError: (eagerly) wrong shapes.
+
+    Single track; batch with ``jax.vmap``.
+    """
+    _check_config(config)
+    if not is_traced(times, measurements, valid):
+        check_array("times", times, finite=False)
+        check_array("measurements", measurements, last_dims=(3,), finite=False)
+        shapes = [np.shape(times), np.shape(measurements)]
+        shapes += [] if valid is None else [np.shape(valid)]
+        n = shapes[0][0] if len(shapes[0]) == 1 else -1
+        if n < 1 or shapes[1] != (n, 3) or (valid is not None and shapes[2] != (n,)):
+            raise ValueError("times, measurements: expected shapes (T,) and (T, 3) (and (T,) "
+                             "for valid), got " + ", ".join(map(str, shapes)))
+    dtype = _float_dtype(measurements)
+    times = jnp.asarray(times, dtype)
+    measurements = jnp.asarray(measurements, dtype)
+    valid = jnp.ones(times.shape, bool) if valid is None else jnp.asarray(valid, bool)
+    return _filter_track_jit(times, measurements, valid, config=config,
+                             return_state=return_state)
