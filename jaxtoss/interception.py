@@ -23,9 +23,10 @@ robot taking ``L_r / v_bar^r`` from its start ``t_0`` to the release (Eq. 34-35)
 state-to-go, its position when the robot must start, lies a distance
 ``L_t = v_bar^t (L_r / v_bar^r + dt_ff)`` (Eq. 37) back along its path from ``x_I^*`` (Eq. 36).
 
-``linear_ds_motion`` estimates ``L_r`` and ``v_bar^r`` (Sec. 6.2 items 2-3) by forward
-integration (RK4) of a stable *linear* DS ``xdot = -K (x - x_r)`` from the current position to
-the release position, with an optional speed saturation ``|xdot| <= v_max``. This is the
+``linear_ds_motion`` estimates ``L_r`` and ``v_bar^r`` (Sec. 6.2 items 2-3) from a stable
+*linear* DS ``xdot = -K (x - x_r)`` from the current position to the release position, with an
+optional speed saturation ``|xdot| <= v_max``, in closed form (the paper forward-integrates it;
+the closed form is that integral, exactly). This is the
 approximation the paper describes for the estimate; the dual-arm modulated DS of Eq. 31 (reach,
 grab and toss) is a later stage (motion). Without saturation the path is the straight segment,
 of length ``|x_0 - x_r| - tol`` up to the stopping distance ``tol``, covered in
@@ -66,6 +67,7 @@ __all__ = [
     "select_intercept",
     "state_to_go",
     "linear_ds_motion",
+    "ds_motion_kernel",
     "DEFAULT_HORIZON",
     "DEFAULT_SAMPLES",
 ]
@@ -435,13 +437,18 @@ def _state_to_go_kernel(intercept, flight_time, path_length, robot_speed, target
 
 
 def linear_ds_motion(start_position, release_position, *, gain=1.5, max_speed=1.15,
-                     tolerance=0.01, dt=0.005, max_time=10.0):
+                     tolerance=0.01, max_time=10.0):
     """Path length and average speed of ``xdot = -K (x - x_r)`` from ``x_0`` to ``x_r`` (Eq. 35).
 
-    Integrates the DS (RK4, step ``dt``) with the speed saturated at ``max_speed`` until the
-    position comes within ``tolerance`` of the release position; the crossing inside the last
-    step is interpolated linearly in the distance. The path length is the sum of the chords of
-    the steps (exact for the straight path of this DS).
+    The DS moves the position straight towards ``x_r``; with the speed saturated at
+    ``v_max`` the distance ``d`` first falls at ``v_max`` (while ``K d > v_max``), then
+    exponentially, ``d(t) = d_s exp(-K t)`` from ``d_s = v_max / K``. The motion ends when
+    ``d = tolerance``; so, exactly (no integration),
+
+        duration = (d_0 - d_s) / v_max + ln(d_s / tol) / K     (d_0 > d_s > tol),
+        path length = d_0 - tol,
+
+    and the obvious limits of it otherwise.
 
     Args:
       start_position: (3,) current robot (object) position ``x^r(t_0)`` (m); for the dual arm the
@@ -454,66 +461,51 @@ def linear_ds_motion(start_position, release_position, *, gain=1.5, max_speed=1.
         linear DS approaches ``x_r`` only exponentially, so the duration grows as
         ``ln(|x_0 - x_r| / tolerance) / K``; 1 cm by default, a choice (the paper's toss DS
         passes the release point at speed and has no such tail).
-      dt: static RK4 step (s).
-      max_time: static longest motion integrated (s).
+      max_time: () longest motion counted as arriving (s).
 
     Returns:
-      ``RobotMotion``; ``reached`` False (with the values at ``max_time``) when not arrived,
-      and zeros when the input is non-finite or the gain, speed or tolerance not positive.
+      ``RobotMotion``; ``reached`` False when the motion takes longer than ``max_time`` (the
+      values are then those of the whole motion), and zeros when the input is non-finite or
+      the gain, speed or tolerance not positive.
+
+    Single instance; batch with ``jax.vmap`` (``ds_motion_kernel``).
     """
     check_array("start_position", start_position, last_dims=(3,), finite=False)
     check_array("release_position", release_position, last_dims=(3,), finite=False)
     dtype = _float(start_position, release_position, gain)
     vmax = math.inf if max_speed is None else max_speed
     args = [jnp.asarray(a, dtype) for a in (start_position, release_position, gain, vmax,
-                                             tolerance)]
-    return _ds_kernel(*args, float(dt), int(math.ceil(max_time / dt)))
+                                             tolerance, max_time)]
+    return _ds_motion_jit(*args)
 
 
-@functools.partial(jax.jit, static_argnums=(5, 6))
-def _ds_kernel(x0, xr, gain, vmax, tol, dt, max_steps):
+def ds_motion_kernel(x0, xr, gain, vmax, tol, max_time):
+    """The kernel of ``linear_ds_motion`` (pure, traceable; scalars may be Python floats)."""
+    dtype = jnp.result_type(x0, jnp.float32)
+    x0, xr = jnp.asarray(x0, dtype), jnp.asarray(xr, dtype)
+    gain, vmax, tol, max_time = (jnp.asarray(a, dtype) for a in (gain, vmax, tol, max_time))
     valid = (jnp.all(jnp.isfinite(x0)) & jnp.all(jnp.isfinite(xr)) & jnp.isfinite(gain)
              & (gain > 0) & (vmax > 0) & jnp.isfinite(tol) & (tol > 0))
-    x0 = jnp.where(valid, x0, 0.0)
-    xr = jnp.where(valid, xr, 0.0)
     gain = jnp.where(valid, gain, 1.0)
     vmax = jnp.where(valid, vmax, 1.0)
     tol = jnp.where(valid, tol, 1.0)
-
-    def f(x):
-        xdot = -gain * (x - xr)
-        speed = jnp.linalg.norm(xdot)
-        return xdot * jnp.minimum(1.0, vmax / jnp.maximum(speed, 1e-30))
-
-    def rk4(x):
-        k1 = f(x)
-        k2 = f(x + 0.5 * dt * k1)
-        k3 = f(x + 0.5 * dt * k2)
-        k4 = f(x + dt * k3)
-        return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-
-    def cond(s):
-        k, x, _, _ = s
-        return (k < max_steps) & (jnp.linalg.norm(x - xr) > tol)
-
-    def body(s):
-        k, x, length, time = s
-        x_new = rk4(x)
-        d_old, d_new = jnp.linalg.norm(x - xr), jnp.linalg.norm(x_new - xr)
-        # Fraction of the step to the tolerance sphere (1 unless it is crossed in this step).
-        frac = jnp.where(d_new <= tol, (d_old - tol) / jnp.maximum(d_old - d_new, 1e-30), 1.0)
-        frac = jnp.clip(frac, 0.0, 1.0)
-        # Time from the step count (no float sum of 1e3 steps): frac < 1 only on the last one.
-        return (k + 1, x_new, length + frac * jnp.linalg.norm(x_new - x),
-                (k.astype(x.dtype) + frac) * dt)
-
-    zero = jnp.zeros((), x0.dtype)
-    _, x, length, time = jax.lax.while_loop(cond, body, (jnp.int32(0), x0, zero, zero))
-    reached = valid & (jnp.linalg.norm(x - xr) <= tol)
-    speed = jnp.where(time > 0, length / jnp.where(time > 0, time, 1.0), 0.0)
+    d0 = jnp.where(valid, jnp.linalg.norm(jnp.where(valid, x0 - xr, 0.0)), 0.0)
+    d_s = vmax / gain  # below this distance the DS is no longer saturated
+    moving = d0 > tol
+    d_lin_end = jnp.maximum(d_s, tol)  # the saturated part ends here
+    t_lin = jnp.where(d0 > d_lin_end, (d0 - d_lin_end) / vmax, 0.0)
+    d_exp_start = jnp.minimum(d0, d_s)
+    t_exp = jnp.where(d_exp_start > tol,
+                      jnp.log(jnp.maximum(d_exp_start, tol) / tol) / gain, 0.0)
+    duration = jnp.where(moving, t_lin + t_exp, 0.0)
+    length = jnp.where(moving, d0 - tol, 0.0)
+    speed = jnp.where(duration > 0, length / jnp.where(duration > 0, duration, 1.0), 0.0)
     return RobotMotion(
         path_length=jnp.where(valid, length, 0.0),
-        duration=jnp.where(valid, time, 0.0),
+        duration=jnp.where(valid, duration, 0.0),
         average_speed=jnp.where(valid, speed, 0.0),
-        reached=reached,
+        reached=valid & (duration <= max_time),
     )
+
+
+_ds_motion_jit = jax.jit(ds_motion_kernel)

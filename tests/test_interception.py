@@ -289,8 +289,10 @@ def test_linear_ds_edge_cases():
     assert bool(here.reached) and float(here.path_length) == 0.0
     assert float(here.duration) == 0.0 and float(here.average_speed) == 0.0
     short = I.linear_ds_motion(np.zeros(3), xr, max_time=0.5)
-    assert not bool(short.reached)
-    np.testing.assert_allclose(short.duration, 0.5, atol=1e-6)
+    full = I.linear_ds_motion(np.zeros(3), xr)
+    assert not bool(short.reached) and bool(full.reached)
+    assert float(full.duration) > 0.5  # the whole motion, flagged as too long
+    np.testing.assert_allclose(short.duration, full.duration, rtol=1e-6)
     for bad in [dict(start_position=np.array([np.nan, 0, 0])), dict(gain=0.0),
                 dict(tolerance=-1.0)]:
         kw = dict(start_position=np.zeros(3), release_position=xr) | bad

@@ -12,5 +12,4 @@ ds:                        # linear DS xdot = -K (x - x_r) estimating the robot 
   gain: 1.5                # 1/s, the authors' absolute-motion DS gain (reference setup)
   max_speed: 1.15          # m/s, the authors' maximum end-effector speed; null for no saturation
   tolerance: 0.01          # m, distance to the release position counted as arrived
-  dt: 0.005                # s, RK4 step (the authors' 200 Hz control rate)
   max_time: 10.0           # s, longest motion integrated
