@@ -67,6 +67,8 @@ __all__ = [
 #: Damping (m^2, rad^2) of the projection's normal equations: keeps a step finite near a
 #: singular configuration without changing a regular one.
 PROJECTION_DAMPING = 1e-8
+#: Relative weight of a joint the projection step would push through its limit.
+BLOCKED_WEIGHT = 1e-4
 
 
 def rotation_error(r, r_des):
@@ -158,9 +160,10 @@ def project_to_grasp(robot: DualArm, q, box_width, release_orientation=None, *,
 
     Each step solves ``min |dq|^2 s.t. J dq = -e`` (damped normal equations) for the stacked
     grasp error (and box-orientation error when ``release_orientation`` is given); the error
-    converges quadratically, so two steps take a drift of centimetres to micrometres. Joint
-    limits, when given, clip the result (a clipped state then fails the measures, it is never
-    silently accepted).
+    converges quadratically, so two steps take a drift of centimetres to micrometres. With joint
+    limits, a joint the step would push through its limit gets a tiny weight (the other
+    joints take the correction) and the result is clipped (a state the clip leaves open then
+    fails the measures; it is never silently accepted).
 
     Single instance; batch with ``jax.vmap``.
 
@@ -175,13 +178,22 @@ def project_to_grasp(robot: DualArm, q, box_width, release_orientation=None, *,
     Returns:
       (14,) the projected configuration.
     """
+    def weighted_step(e, jac, w):
+        wj = w[:, None] * jac.T
+        gram = jac @ wj + PROJECTION_DAMPING * jnp.eye(jac.shape[0], dtype=jac.dtype)
+        return -wj @ jnp.linalg.solve(gram, e)
+
     def step(_, q):
         e, jac = _constraints(robot, q, box_width, release_orientation)
-        gram = jac @ jac.T + PROJECTION_DAMPING * jnp.eye(jac.shape[0], dtype=jac.dtype)
-        q = q - jac.T @ jnp.linalg.solve(gram, e)
+        ones = jnp.ones(q.shape, q.dtype)
+        dq = weighted_step(e, jac, ones)
         if q_min is not None:
-            q = jnp.clip(q, q_min, q_max)
-        return q
+            # Joints the step would push through a limit hardly move; the others take the
+            # correction (14 joints against 6-9 constraints), then the result is clipped.
+            blocked = (q + dq < q_min) | (q + dq > q_max)
+            dq = weighted_step(e, jac, jnp.where(blocked, BLOCKED_WEIGHT, ones))
+            return jnp.clip(q + dq, q_min, q_max)
+        return q + dq
 
     return jax.lax.fori_loop(0, iterations, step, q)
 
