@@ -1,4 +1,4 @@
-# Inverse throwing map (Sec. 4.1, jaxtoss.throwing_map): train on 2/3 of the shooting dataset,
+# Inverse throwing map (Sec. 4.1, jaxtoss.learning.throwing_map): train on 2/3 of the shooting dataset,
 # validate on 1/3 (split by position index, the same split for every eta).
 # python experiments/train_throwing_map.py [key=value ...]
 defaults:
@@ -11,7 +11,7 @@ split_seed: 0
 seed: 0                     # EM seeding
 x64: false
 
-parameterisation: similarity   # similarity | planar | cartesian (see jaxtoss.throwing_map)
+parameterisation: similarity   # similarity | planar | cartesian (see jaxtoss.learning.throwing_map)
 # K: the candidates are fitted on sweep_rows training rows and scored on a validation slice
 # carved out of the *training* positions (validation_fraction); the held-out 1/3 is only used
 # for the final report. selection: "heldout" (the smallest K whose validation velocity RMSE

@@ -1,4 +1,4 @@
-# Tossable workspace (Sec. 5, jaxtoss.workspace): sample -> label with the release-state solver
+# Tossable workspace (Sec. 5, jaxtoss.planning.workspace): sample -> label with the release-state solver
 # (resumable chunks) -> GMM with BIC over K -> delta_toss -> held-out validation -> Fig. 12-13.
 # python experiments/make_workspace.py [n=... chunk=... key=value ...]
 defaults:
@@ -29,7 +29,7 @@ split_seed: 0
 n_components: [8, 12, 13, 16, 20, 24, 28, 32, 40]   # K candidates of the BIC sweep (paper: 13)
 fit_seed: 0                 # EM's k-means++ seed
 pass_fraction: 0.995        # of the feasible training points pass delta_toss (paper: 0.99; see
-                            # jaxtoss.workspace.PASS_FRACTION: 0.99 gives held-out recall 0.988)
+                            # jaxtoss.planning.workspace.PASS_FRACTION: 0.99 gives held-out recall 0.988)
 mixture:
   n_init: 2                 # k-means++ restarts per K
 

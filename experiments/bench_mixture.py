@@ -1,4 +1,4 @@
-"""Benchmark of jaxtoss.mixture EM against scikit-learn's GaussianMixture (same process).
+"""Benchmark of jaxtoss.learning.mixture EM against scikit-learn's GaussianMixture (same process).
 
 Both run EM from the *same* initial parameters (our k-means++ + Lloyd initialisation, passed
 to scikit-learn as ``weights_init``, ``means_init`` and ``precisions_init``), with the same K,
@@ -106,7 +106,7 @@ def main():
     args = _parse()
     if args.x64:
         jax.config.update("jax_enable_x64", True)
-    from jaxtoss import mixture as mx
+    from jaxtoss.learning import mixture as mx
 
     dtype = np.float64 if args.x64 else np.float32
     x, source = _load(args, dtype)

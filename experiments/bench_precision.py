@@ -45,10 +45,14 @@ import numpy as np
 from _timing import timed
 from jax import lax
 
-from jaxtoss import mixture, release, shooting, workspace
+from jaxtoss.flight import shooting
+
+from jaxtoss.learning import mixture
+
+from jaxtoss.planning import release, workspace
 from jaxtoss._precision import dot_precisions, precision_override
 from jaxtoss.robot import DualArm, dual_grasp_kinematics
-from jaxtoss.throwing_map import ThrowingMap
+from jaxtoss.learning.throwing_map import ThrowingMap
 
 ETA = 0.0224  # the paper's box
 HIGHEST = (lax.Precision.HIGHEST, lax.Precision.HIGHEST)

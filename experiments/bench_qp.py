@@ -1,4 +1,4 @@
-"""Timing of jaxtoss.qp: single jitted solve latency per backend, batched jax-backend throughput.
+"""Timing of jaxtoss.planning.qp: single jitted solve latency per backend, batched jax-backend throughput.
 
 QPs shaped like the release-state SQP's: n = 14 joint accelerations, m = 12 grasp rows of
 rank 6, box bounds. Compile time (first call) and run time (median of repeats) are reported
@@ -20,7 +20,7 @@ from _timing import timed
 
 def make_qps(count, n=14, m=12, rank=6, seed=0):
     """A batch of feasible SQP-shaped QPs as numpy arrays (leading dim ``count``)."""
-    from jaxtoss import qp as Q
+    from jaxtoss.planning import qp as Q
 
     rng = np.random.default_rng(seed)
     J = rng.standard_normal((count, 6, n))
@@ -43,7 +43,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.x64:
         jax.config.update("jax_enable_x64", True)
-    from jaxtoss import qp as Q
+    from jaxtoss.planning import qp as Q
 
     dtype = jnp.float64 if args.x64 else jnp.float32
     print(f"device: {jax.devices()[0].device_kind}, dtype: {jnp.dtype(dtype).name}")

@@ -35,7 +35,7 @@ import time
 import jax
 import numpy as np
 
-from jaxtoss import release as R
+from jaxtoss.planning import release as R
 
 PAPER_RULE = R.ReleaseConfig(polish_iterations=0, accurate_tol=R.ReleaseConfig().landing_tol)
 ETA = 0.0224
@@ -47,9 +47,9 @@ def conveyor_points(n, seed, x=(0.6, 0.95), y=(-0.4, 0.4), z=(0.0, 0.3)):
 
 
 def load_previous(rev: str):
-    """The ``jaxtoss/release.py`` of git revision ``rev``, imported as a separate module."""
+    """The ``jaxtoss/planning/release.py`` of git revision ``rev``, imported as a separate module."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    src = subprocess.run(["git", "-C", root, "show", f"{rev}:jaxtoss/release.py"],
+    src = subprocess.run(["git", "-C", root, "show", f"{rev}:jaxtoss/planning/release.py"],
                          check=True, capture_output=True, text=True).stdout
     path = os.path.join(tempfile.mkdtemp(), "release_previous.py")
     with open(path, "w") as f:

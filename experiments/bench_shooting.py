@@ -28,7 +28,7 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
 
 from _timing import timed  # noqa: E402
-from jaxtoss import projectile, shooting  # noqa: E402
+from jaxtoss.flight import projectile, shooting
 
 # fp32 non-tensor-core peak (TFLOP/s) by device kind, from the vendors' datasheets.
 FP32_PEAK = {"H100": 67.0, "H200": 67.0}

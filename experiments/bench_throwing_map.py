@@ -41,7 +41,7 @@ def _parse():
 
 
 def _points(tm, n, seed=0, dtype=np.float32):
-    from jaxtoss.shooting import sample_sector
+    from jaxtoss.flight.shooting import sample_sector
 
     rng = np.random.default_rng(seed)
     x = sample_sector(n, tm.reach_range, tm.cone_half_angle, seed=rng)
@@ -71,7 +71,7 @@ def main():
     args = _parse()
     if args.x64:
         jax.config.update("jax_enable_x64", True)
-    from jaxtoss.throwing_map import ThrowingMap
+    from jaxtoss.learning.throwing_map import ThrowingMap
 
     dtype = np.float64 if args.x64 else np.float32
     tm = ThrowingMap.load(args.model) if args.model else ThrowingMap.default()

@@ -58,8 +58,8 @@ def main():
     args = _parse()
     if args.x64:
         jax.config.update("jax_enable_x64", True)
-    from jaxtoss import mixture
-    from jaxtoss import workspace as W
+    from jaxtoss.learning import mixture
+    from jaxtoss.planning import workspace as W
 
     dev = jax.devices()[0]
     gpu = jax.default_backend() != "cpu"

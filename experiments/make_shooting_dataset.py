@@ -1,7 +1,7 @@
 """Generate the inverse-throwing-map training set (Sec. 4.1.2): minimum-speed release velocities.
 
 ``n_positions`` relative landing points are sampled in the spherical sector (reach and cone of
-``configs/dataset.yaml``) and solved with ``jaxtoss.shooting.min_speed_release`` for each of
+``configs/dataset.yaml``) and solved with ``jaxtoss.flight.shooting.min_speed_release`` for each of
 ``eta.count`` values of eta, ``chunk_size`` points per jitted call. One file per eta value is
 written under ``out_dir`` as soon as it is done, so an interrupted run resumes where it stopped
 (a chunk file is reused only if it was made with the same configuration). The merged
@@ -30,7 +30,7 @@ FIELDS = ("velocity", "speed", "angle", "flight_time", "converged", "landing_err
 def generate(cfg: DictConfig) -> pathlib.Path:
     if cfg.x64:
         jax.config.update("jax_enable_x64", True)
-    from jaxtoss.shooting import min_speed_release, sample_sector
+    from jaxtoss.flight.shooting import min_speed_release, sample_sector
 
     out = pathlib.Path(hydra.utils.to_absolute_path(cfg.out_dir))
     out.mkdir(parents=True, exist_ok=True)

@@ -2,9 +2,9 @@
 
 Steps (configuration: ``configs/workspace.yaml``):
 
-1. ``n`` positions from ``jaxtoss.workspace.sample_points`` (the sector of Sec. 5; the first
+1. ``n`` positions from ``jaxtoss.planning.workspace.sample_points`` (the sector of Sec. 5; the first
    ``n`` points are the same for every larger ``n``).
-2. Labels from ``jaxtoss.release.solve_release_batch`` (Algorithm 1 with ``release`` settings)
+2. Labels from ``jaxtoss.planning.release.solve_release_batch`` (Algorithm 1 with ``release`` settings)
    in chunks of ``chunk`` points, one file per chunk under ``out_dir/chunks`` (named by a
    digest of the chunk's points, eta, the solver settings and the solver's source files,
    ``SOLVER_SOURCES``): an interrupted run resumes, a rerun with a larger ``n`` labels only the
@@ -41,6 +41,8 @@ import jax
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from jaxtoss import config as jaxtoss_config
+
 EM_KEYS = ("max_iter", "tol", "reg_covar", "n_init", "kmeans_iter", "chunk_size")
 
 
@@ -57,9 +59,10 @@ def _git_state(root: pathlib.Path) -> str:
     return head + (f"+dirty({','.join(dirty)})" if dirty else "")
 
 
-SOLVER_SOURCES = ("jaxtoss/_checks.py", "jaxtoss/resources.py", "jaxtoss/projectile.py",
-                  "jaxtoss/shooting.py", "jaxtoss/mixture.py", "jaxtoss/throwing_map.py",
-                  "jaxtoss/qp.py", "jaxtoss/release.py", "jaxtoss/robot/*.py", "configs/robot/*",
+SOLVER_SOURCES = ("jaxtoss/_checks.py", "jaxtoss/_precision.py", "jaxtoss/status.py",
+                  "jaxtoss/resources.py", "jaxtoss/flight/projectile.py",
+                  "jaxtoss/flight/shooting.py", "jaxtoss/learning/mixture.py", "jaxtoss/learning/throwing_map.py",
+                  "jaxtoss/planning/qp.py", "jaxtoss/planning/release.py", "jaxtoss/robot/*.py", "configs/robot/*",
                   "assets/throwing_map.npz", "assets/*.urdf", "assets/*.xml")
 """What the labels depend on besides the settings: chunk files are reused only when these
 files are byte-for-byte the ones that labelled them (their digest is part of the tag)."""
@@ -76,8 +79,9 @@ def _solver_digest(root: pathlib.Path) -> str:
 def run(cfg: DictConfig) -> dict:
     if cfg.x64:
         jax.config.update("jax_enable_x64", True)
-    from jaxtoss import projectile, release
-    from jaxtoss import workspace as W
+    from jaxtoss.flight import projectile
+    from jaxtoss.planning import release
+    from jaxtoss.planning import workspace as W
 
     out = pathlib.Path(hydra.utils.to_absolute_path(cfg.out_dir))
     out.mkdir(parents=True, exist_ok=True)
@@ -90,7 +94,7 @@ def run(cfg: DictConfig) -> dict:
     points = W.sample_points(int(cfg.n), reach=tuple(s.reach), half_angle=float(s.half_angle),
                              center=tuple(s.center), z_range=tuple(s.z_range),
                              seed=int(cfg.seed))
-    rcfg = release.ReleaseConfig()._replace(**OmegaConf.to_container(cfg.release))
+    rcfg = jaxtoss_config.build(release.ReleaseConfig, cfg.release, where="release")
     tag_text = json.dumps({"release": OmegaConf.to_container(cfg.release), "qp": repr(rcfg.qp),
                            "backend": cfg.backend, "x64": bool(cfg.x64),
                            "sources": _solver_digest(root)}, sort_keys=True)
@@ -170,8 +174,8 @@ def figures(ws, data, fcfg, out: pathlib.Path) -> list[pathlib.Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from jaxtoss import mixture
-    from jaxtoss import workspace as W
+    from jaxtoss.learning import mixture
+    from jaxtoss.planning import workspace as W
 
     written = []
     x, f = data.points, data.feasible
@@ -257,6 +261,9 @@ def _save(fig, path: pathlib.Path) -> pathlib.Path:
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+jaxtoss_config.register()  # the settings classes as structured configs (group "release")
 
 
 @hydra.main(config_path="pkg://jaxtoss.configs", config_name="workspace", version_base="1.3")

@@ -2,14 +2,14 @@
 
 For each landing point of ``configs/release_figures.yaml`` (default: ten points on the tray
 surface of the conveyor, x 0.70-0.85 m, |y| <= 0.4 m, z 0.25 m) the release state is solved with
-``jaxtoss.release.solve_release`` (Algorithm 1; backend ``clarabel`` by default, ``backend=jax``
+``jaxtoss.planning.release.solve_release`` (Algorithm 1; backend ``clarabel`` by default, ``backend=jax``
 to switch). Writes into the Hydra run directory, with copies in ``docs/figures/``:
 
 ``release_fig10.png`` (Fig. 10)
     The release configurations: both arms' link polylines (forward kinematics of
     ``jaxtoss.robot``: base, the seven joint frames, flange, pad), the object's release
     position (green), release velocity (red arrow), its free flight under drag
-    (``jaxtoss.projectile.trajectory``, black) to the landing point (cyan) and the 0.05 m
+    (``jaxtoss.flight.projectile.trajectory``, black) to the landing point (cyan) and the 0.05 m
     tolerance circle (magenta); in 3-D, from above and from the side.
 ``release_fig11.png`` (Fig. 11)
     Release joint positions (top) and velocities (bottom) of the left and right arm against
@@ -33,10 +33,12 @@ import numpy as np
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
+from jaxtoss import config as jaxtoss_config
+
 
 def flight_path(position, velocity, eta, landing_height, n=60):
     """(n, 3) object flight from the release to the landing plane (1 s if it never lands)."""
-    from jaxtoss import projectile
+    from jaxtoss.flight import projectile
 
     t_land = float(projectile.landing(position, velocity, eta, landing_height).time)
     times = np.linspace(0.0, t_land if np.isfinite(t_land) else 1.0, n)
@@ -46,7 +48,7 @@ def flight_path(position, velocity, eta, landing_height, n=60):
 def solve_points(points, eta, *, robot, backend, config):
     """Solve every landing point; returns (states as numpy ``ReleaseState``s, times (s),
     compile-and-first-call time (s))."""
-    from jaxtoss import release
+    from jaxtoss.planning import release
 
     def solve(p):
         return jax.block_until_ready(release.solve_release(p, eta, robot=robot, backend=backend,
@@ -66,7 +68,7 @@ def solve_points(points, eta, *, robot, backend, config):
 
 def rows_of(points, states, times, robot):
     """One dict per landing point: the quantities of the printed table."""
-    from jaxtoss import release
+    from jaxtoss.planning import release
 
     dq_max = robot.dq_max
     return [{
@@ -201,14 +203,15 @@ def run(cfg: DictConfig) -> dict:
     """Solve, print and plot the release states of ``cfg``; returns the table rows and paths."""
     if cfg.x64:
         jax.config.update("jax_enable_x64", True)
-    from jaxtoss import projectile, release
+    from jaxtoss.flight import projectile
+    from jaxtoss.planning import release
     from jaxtoss.robot import DualArm
 
     obj = cfg.object
     eta = (float(cfg.eta) if cfg.eta is not None else
            float(projectile.eta_of(obj.mass, obj.drag_coefficient, obj.size**2, obj.air_density)))
     robot = DualArm.from_config(cfg.robot)
-    config = release.ReleaseConfig(**OmegaConf.to_container(cfg.release, resolve=True))
+    config = jaxtoss_config.build(release.ReleaseConfig, cfg.release, where="release")
     points = np.asarray(OmegaConf.to_container(cfg.landing_points), float).reshape(-1, 3)
     states, times, first = solve_points(points, eta, robot=robot, backend=cfg.backend,
                                         config=config)
@@ -234,6 +237,9 @@ def run(cfg: DictConfig) -> dict:
     for p in paths:
         print(f"figure {p}")
     return {"eta": eta, "rows": rows, "paths": paths, "compile_s": first}
+
+
+jaxtoss_config.register()  # the settings classes as structured configs (group "release")
 
 
 @hydra.main(config_path="pkg://jaxtoss.configs", config_name="release_figures",

@@ -5,7 +5,7 @@ used. The positions are split once (``train_fraction`` for training, the rest he
 split for every eta). Steps:
 
 1. Parameterisation comparison at equal K (``compare``): each parameterisation of
-   ``jaxtoss.throwing_map`` fitted on ``sweep_rows`` training rows, scored on held-out rows.
+   ``jaxtoss.learning.throwing_map`` fitted on ``sweep_rows`` training rows, scored on held-out rows.
 2. Choice of K among ``n_components``: fitted on ``sweep_rows`` rows of the training positions
    minus a validation slice (``validation_fraction`` of the training positions), scored on that
    slice: the smallest K whose validation velocity RMSE is within ``selection_slack`` of the
@@ -61,7 +61,7 @@ def _round(d):
 def run(cfg: DictConfig) -> dict:
     if cfg.x64:
         jax.config.update("jax_enable_x64", True)
-    from jaxtoss import throwing_map as tmap
+    from jaxtoss.learning import throwing_map as tmap
 
     out = pathlib.Path(HydraConfig.get().runtime.output_dir)
     dtype = np.float64 if cfg.x64 else np.float32
@@ -186,8 +186,8 @@ def run(cfg: DictConfig) -> dict:
 def offgrid_metrics(tm, n, seed):
     """Metrics on fresh domain points with eta drawn uniformly in ``eta_range`` (not only the
     dataset's grid values), solved here with ``shooting.min_speed_release``."""
-    from jaxtoss import shooting
-    from jaxtoss import throwing_map as tmap
+    from jaxtoss.flight import shooting
+    from jaxtoss.learning import throwing_map as tmap
 
     rng = np.random.default_rng(seed)
     x = shooting.sample_sector(n, tm.reach_range, tm.cone_half_angle, seed=rng).astype(np.float32)
@@ -208,7 +208,7 @@ def _figures(tm, test_rows, pred, landing_gmr, landing_true, out):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from jaxtoss import projectile, shooting
+    from jaxtoss.flight import projectile, shooting
     x, eta, v = test_rows
     rng = np.random.default_rng(0)
     r, z = np.hypot(x[:, 0], x[:, 1]), x[:, 2]

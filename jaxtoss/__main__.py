@@ -1,28 +1,25 @@
-"""Main job: ``python -m jaxtoss`` (Hydra app, configs in ``configs/toss.yaml``).
+"""Main job: ``python -m jaxtoss`` (Hydra app, ``configs/toss.yaml``; ``--help`` for the keys).
 
-Plans a toss onto the moving target, the whole of problems P1 and P2 of the paper:
+A thin wrapper over ``jaxtoss.plan_toss``: it validates the configuration once, plans the toss
+of the object onto the moving target (one call: intercept, feasible release state, flight,
+robot path, state-to-go), prints the plan (``jaxtoss.planning.planner.describe``), writes it
+as ``plan.json`` (``plan_summary``) and draws it as ``plan.png`` in the Hydra run directory.
+Exit status: 0 for a plan, 1 when there is none (one line names the cause), 2 for an invalid
+configuration (one line names the key).
 
-1. the intercept: the point of the target's predicted path with the highest tossable
-   likelihood (Sec. 5, ``jaxtoss.interception.select_intercept`` on the shipped
-   ``TossableWorkspace``);
-2. the feasible release state there (Algorithm 1, ``jaxtoss.release.solve_release``): joint
-   positions and velocities of both arms, the object's release position and velocity, its
-   landing error under the exact free-flight model; compared with the unconstrained
-   minimum-speed toss from the same release point (``jaxtoss.shooting``);
-3. the robot's path from the pick position to the release (linear DS estimate, Sec. 6.2) and
-   the flight time, hence the target's state-to-go: where the tray is when the robot must start
-   (Eq. 33-37).
-
-If the release at the best intercept is infeasible (the workspace model is a likelihood, not a
-guarantee), the next most likely tossable points of the path are tried (``max_attempts``); if
-the robot would start too late, the intercept is searched again no earlier than the robot can
-make it. Prints the plan and draws it in 3-D (``plan.png`` in the Hydra run directory).
-Override anything the Hydra way, e.g. ``python -m jaxtoss target.velocity=[0,-0.45,0]``.
+JAX's persistent compilation cache is on (``compilation_cache``, default
+``~/.cache/jaxtoss/jax`` or ``$JAXTOSS_CACHE_DIR``; null turns it off), so a second run with
+the same shapes starts in seconds instead of compiling for tens of seconds.
 """
 
 from __future__ import annotations
 
+import json
+import logging
+import math
+import os
 import pathlib
+import sys
 import time
 
 import hydra
@@ -30,221 +27,120 @@ import numpy as np
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
+from jaxtoss import config as _config
 
-def _eta(cfg: DictConfig) -> float:
-    from jaxtoss import projectile
+_config.register()
 
-    if cfg.eta is not None:
-        return float(cfg.eta)
-    obj = cfg.object
-    return float(projectile.eta_of(obj.mass, obj.drag_coefficient, obj.size**2, obj.air_density))
+#: Compiles shorter than this are not worth a cache entry (s).
+_CACHE_MIN_COMPILE_S = 1.0
 
 
-def _candidates(workspace, position, velocity, t_min, horizon, n):
-    """Up to ``n`` tossable times of the path in [t_min, horizon], most likely first."""
-    from jaxtoss import interception
-
-    times = np.linspace(t_min, horizon, 401)
-    pts = np.asarray(interception.predict_target(position, velocity, times))
-    like = np.asarray(workspace.likelihood(pts))
-    order = [i for i in np.argsort(-like) if like[i] >= float(workspace.threshold)]
-    picked: list[int] = []
-    for i in order:  # spread the attempts: at least 0.25 s apart
-        if all(abs(times[i] - times[j]) >= 0.25 for j in picked):
-            picked.append(i)
-        if len(picked) == n:
-            break
-    return [(float(times[i]), pts[i], float(like[i])) for i in picked]
+class ConfigError(ValueError):
+    """An invalid value in the job's configuration (the message names the key)."""
 
 
-def plan_toss(cfg: DictConfig) -> dict:
-    """Plan the toss of ``cfg``; returns everything printed (also used by the tests)."""
+def _vector(cfg: DictConfig, key: str) -> np.ndarray:
+    value = OmegaConf.select(cfg, key)
+    try:
+        arr = np.asarray(OmegaConf.to_container(value) if OmegaConf.is_config(value) else value,
+                         float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{key}: expected 3 numbers, got {value!r}") from None
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ConfigError(f"{key}: expected 3 finite numbers, got {arr.tolist()}")
+    return arr
+
+
+def validate(cfg: DictConfig) -> dict:
+    """Every value the job uses, checked before any solve.
+
+    Returns:
+      ``dict`` with ``planner`` (``PlannerConfig``), ``object`` (``TossObject``), ``eta``,
+      ``position``, ``velocity``, ``robot`` (``DualArm``) and ``workspace`` (or None).
+
+    Raises:
+      ConfigError: the first invalid value, with its key.
+    """
+    from jaxtoss.flight.objects import TossObject
+    from jaxtoss.planning.planner import PlannerConfig
+    from jaxtoss.robot import DualArm
+
+    try:
+        planner = _config.build(PlannerConfig, cfg.planner, where="planner")
+        obj = _config.build(TossObject, cfg.object, where="object")
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    eta = obj.eta if cfg.eta is None else cfg.eta
+    if not isinstance(eta, int | float) or not math.isfinite(eta) or eta < 0:
+        raise ConfigError(f"eta: expected a non-negative number (1/m) or null, got {cfg.eta!r}")
+    try:
+        robot = DualArm.from_config(cfg.robot)
+    except (ValueError, TypeError) as e:
+        raise ConfigError(f"robot: {e}") from None
+    workspace = None
+    if cfg.workspace is not None:
+        from jaxtoss.planning.workspace import TossableWorkspace
+
+        try:
+            workspace = TossableWorkspace.load(hydra.utils.to_absolute_path(cfg.workspace))
+        except (FileNotFoundError, ValueError) as e:
+            raise ConfigError(f"workspace: {e}") from None
+    return dict(planner=planner, object=obj, eta=float(eta), robot=robot, workspace=workspace,
+                position=_vector(cfg, "target.position"),
+                velocity=_vector(cfg, "target.velocity"))
+
+
+def enable_compilation_cache(path) -> None:
+    """JAX's persistent compilation cache in ``path`` (None: leave it off)."""
+    if path is None:
+        return
     import jax
 
-    if cfg.x64:
-        jax.config.update("jax_enable_x64", True)
-    from jaxtoss import interception, projectile, release, shooting
-    from jaxtoss.robot import DualArm
-    from jaxtoss.workspace import TossableWorkspace
-
-    eta = _eta(cfg)
-    robot = DualArm.from_config(cfg.robot)
-    workspace = (TossableWorkspace.default() if cfg.workspace is None
-                 else TossableWorkspace.load(hydra.utils.to_absolute_path(cfg.workspace)))
-    config = release.ReleaseConfig(**OmegaConf.to_container(cfg.release, resolve=True))
-    select = OmegaConf.to_container(cfg.interception.select, resolve=True)
-    ds = OmegaConf.to_container(cfg.interception.ds, resolve=True)
-    p_t = np.asarray(cfg.target.position, float)
-    v_t = np.asarray(cfg.target.velocity, float)
-    pick = np.asarray(cfg.pick_position, float)
-    out = {"eta": eta, "workspace": workspace, "target_position": p_t, "target_velocity": v_t,
-           "pick_position": pick, "attempts": []}
-
-    def solve_at(point):
-        def once():
-            return jax.block_until_ready(release.solve_release(
-                point, eta, robot=robot, backend=cfg.backend, config=config))
-
-        t0 = time.perf_counter()
-        once()  # compiles on the first call
-        t1 = time.perf_counter()
-        state = once()
-        out.setdefault("compile_s", t1 - t0)
-        return jax.tree.map(np.asarray, state), time.perf_counter() - t1
-
-    min_time = float(select.get("min_time", 0.0))
-    for _ in range(2):  # a second pass only if the robot would start too late
-        select["min_time"] = min_time
-        icpt = jax.tree.map(np.asarray, interception.select_intercept(workspace, p_t, v_t,
-                                                                     **select))
-        out["intercept"] = icpt
-        status = interception.InterceptStatus(int(icpt.status))
-        if not bool(icpt.tossable):
-            out["status"] = f"no intercept: {status.name}"
-            return out
-        best = (float(icpt.time), icpt.position, float(icpt.likelihood))
-
-        def tries(best=best):
-            """The best intercept, then (only if needed) the next most likely points."""
-            yield best
-            others = _candidates(workspace, p_t, v_t, min_time, float(select["horizon"]),
-                                 int(cfg.max_attempts))
-            yield from [c for c in others if abs(c[0] - best[0]) >= 0.25][
-                :int(cfg.max_attempts) - 1]
-
-        state = None
-        for t_i, x_i, like in tries():
-            s, solve_s = solve_at(x_i)
-            out["attempts"].append({"time": t_i, "position": np.asarray(x_i),
-                                    "likelihood": like, "feasible": bool(s.feasible),
-                                    "status": release.ReleaseStatus(int(s.status)).name})
-            if bool(s.feasible):
-                state, out["solve_s"] = s, solve_s
-                icpt = icpt._replace(position=np.asarray(x_i, icpt.position.dtype),
-                                     time=np.asarray(t_i, icpt.time.dtype),
-                                     likelihood=np.asarray(like, icpt.likelihood.dtype),
-                                     distance=np.asarray(np.linalg.norm(v_t) * t_i,
-                                                         icpt.distance.dtype))
-                break
-        out["intercept"] = icpt
-        if state is None:
-            out["status"] = "no feasible release state at the tossable points tried"
-            out["release"] = s
-            return out
-        out["release"] = state
-        land = projectile.landing(state.position, state.velocity, eta, icpt.position[2])
-        flight_time = float(land.time)
-        motion = jax.tree.map(np.asarray, interception.linear_ds_motion(pick, state.position,
-                                                                        **ds))
-        go = jax.tree.map(np.asarray, interception.state_to_go(
-            icpt, flight_time, robot_path_length=motion.path_length,
-            robot_average_speed=motion.average_speed,
-            target_average_speed=float(np.linalg.norm(v_t))))
-        out.update(flight_time=flight_time, motion=motion, state_to_go=go)
-        if interception.InterceptStatus(int(go.status)) != interception.InterceptStatus.TOO_LATE:
-            break
-        min_time = float(go.interception_duration)  # the earliest the robot can make it
-    go_status = interception.InterceptStatus(int(out["state_to_go"].status))
-    out["status"] = "planned" if go_status == interception.InterceptStatus.OK else (
-        f"state-to-go: {go_status.name}")
-    # The unconstrained minimum-speed toss from the same release point (what the robot's
-    # joint limits cost in speed).
-    rel = np.asarray(out["intercept"].position) - state.position
-    out["min_speed"] = float(shooting.min_speed_release(rel, eta).speed)
-    return out
+    path = pathlib.Path(os.path.expanduser(str(path)))
+    path.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", _CACHE_MIN_COMPILE_S)
 
 
-def _vec(v, digits=3) -> str:
-    return "[" + ", ".join(f"{x:.{digits}f}" for x in np.asarray(v, float).ravel()) + "]"
-
-
-def report(out: dict) -> str:
-    """The plan as text."""
-    from jaxtoss import interception, release
-
-    lines = [f"target              at {_vec(out['target_position'])} m moving "
-             f"{_vec(out['target_velocity'])} m/s; eta {out['eta']:.5f} 1/m "
-             f"(workspace trained for {float(out['workspace'].eta):.5f})"]
-    icpt = out.get("intercept")
-    if icpt is not None:
-        lines.append(f"intercept           {_vec(icpt.position)} m in {float(icpt.time):.3f} s, "
-                     f"likelihood {float(icpt.likelihood):.3f} "
-                     f"({interception.InterceptStatus(int(icpt.status)).name}, "
-                     f"tossable {bool(icpt.tossable)})")
-    for a in out["attempts"]:
-        lines.append(f"  release tried at  {_vec(a['position'])} (t = {a['time']:.2f} s, "
-                     f"likelihood {a['likelihood']:.3f}): {a['status']}")
-    s = out.get("release")
-    if s is not None:
-        lines += [
-            f"release state       {release.ReleaseStatus(int(s.status)).name}, "
-            f"feasible {bool(s.feasible)}, {int(s.iterations)} SQP iterations"
-            + (f", solved in {out['solve_s'] * 1e3:.1f} ms (first call with compilation "
-               f"{out['compile_s']:.1f} s)" if "solve_s" in out else ""),
-            f"  object position   {_vec(s.position)} m",
-            f"  object velocity   {_vec(s.velocity)} m/s (speed "
-            f"{float(np.linalg.norm(s.velocity)):.3f} m/s"
-            + (f"; unconstrained minimum {out['min_speed']:.3f}" if "min_speed" in out else "")
-            + ")",
-            f"  landing error     {float(s.landing_error) * 1e3:.1f} mm (exact free flight)",
-            f"  q left  (rad)     {_vec(s.q[:7])}",
-            f"  q right (rad)     {_vec(s.q[7:])}",
-            f"  dq left (rad/s)   {_vec(s.dq[:7])}",
-            f"  dq right (rad/s)  {_vec(s.dq[7:])}",
-        ]
-    if "state_to_go" in out:
-        go, m = out["state_to_go"], out["motion"]
-        lines += [
-            f"flight time         {out['flight_time']:.3f} s",
-            f"robot path (DS)     {float(m.path_length):.3f} m from {_vec(out['pick_position'])}"
-            f" at {float(m.average_speed):.3f} m/s average: {float(go.robot_duration):.3f} s",
-            f"state-to-go         tray at {_vec(go.position)} m, {float(go.distance):.3f} m "
-            f"before the intercept: start the robot in {float(go.start_time):.3f} s "
-            f"({interception.InterceptStatus(int(go.status)).name})",
-        ]
-    lines.append(f"plan                {out['status']}")
-    return "\n".join(lines)
-
-
-def plot_plan(out: dict, robot, path: pathlib.Path) -> None:
-    """3-D view: both arms at release, the flight, the tray's path, intercept, state-to-go and
-    the tossable region on the tray plane."""
+def plot_plan(plan, robot, workspace, path: pathlib.Path) -> None:
+    """3-D view: the target's path, the tossable region at its height, and for a plan both arms
+    at release, the flight, the intercept and the state-to-go."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from jaxtoss import interception, projectile
+    from jaxtoss.flight import projectile
+    from jaxtoss.planning import interception
+    from jaxtoss.planning.planner import PlanStatus
+    from jaxtoss.status import status_name
 
+    p = plan
+    ok = int(p.status) == PlanStatus.OK
     fig = plt.figure(figsize=(9, 7))
     ax = fig.add_subplot(projection="3d")
-    p_t, v_t = out["target_position"], out["target_velocity"]
-    icpt = out.get("intercept")
-    horizon = max(float(icpt.time) * 1.3, 1.0) if icpt is not None else 5.0
-    path_pts = np.asarray(interception.predict_target(p_t, v_t, np.linspace(0, horizon, 50)))
+    horizon = max(float(p.intercept.time) * 1.3, 3.0) if ok else 8.0
+    path_pts = np.asarray(interception.predict_target(p.target_position, p.target_velocity,
+                                                      np.linspace(0, horizon, 60)))
     ax.plot(*path_pts.T, "k--", lw=1, label="target path (predicted)")
-    ax.scatter(*p_t, c="k", s=30, label="target now")
-    if out.get("tossable_grid") is not None:
-        g = out["tossable_grid"]
-        ax.scatter(*g.T, c="c", s=3, alpha=0.35, label="tossable at the tray's height")
-    s = out.get("release")
-    if s is not None:
+    ax.scatter(*p.target_position, c="k", s=30, label="target now")
+    grid = tossable_grid(workspace, float(p.landing_position[2]))
+    ax.scatter(*grid.T, c="c", s=3, alpha=0.35, label="tossable (box centre height)")
+    if ok:
+        r = p.release
         for i, arm in enumerate(robot.arms):
-            pts = np.asarray(arm.link_points(s.q[7 * i:7 * i + 7]))
+            pts = np.asarray(arm.link_points(r.q[7 * i:7 * i + 7]))
             ax.plot(*pts.T, "o-", color=("tab:blue", "tab:orange")[i], ms=3,
                     label=f"{'left' if i == 0 else 'right'} arm ({arm.model}) at release")
-        if "flight_time" in out:
-            times = np.linspace(0.0, out["flight_time"], 60)
-            fl = np.asarray(projectile.trajectory(s.position, s.velocity, out["eta"],
-                                                  times).position)
-            ax.plot(*fl.T, "m-", lw=2, label="object flight")
-        ax.scatter(*s.position, c="m", s=30, label="release")
-    if icpt is not None:
-        ax.scatter(*icpt.position, c="r", marker="*", s=150, label="intercept")
-    if "state_to_go" in out:
-        ax.scatter(*out["state_to_go"].position, c="g", marker="s", s=40,
+        times = np.linspace(0.0, float(p.flight_time), 60)
+        flight = np.asarray(projectile.trajectory(r.position, r.velocity, p.eta, times).position)
+        ax.plot(*flight.T, "m-", lw=2, label="box flight")
+        ax.scatter(*r.position, c="m", s=30, label="release")
+        ax.scatter(*p.intercept.position, c="r", marker="*", s=150, label="intercept")
+        ax.scatter(*p.state_to_go.position, c="g", marker="s", s=40,
                    label="state-to-go (robot starts)")
-    ax.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)", title=f"toss plan: {out['status']}")
+    ax.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)",
+           title="toss plan" if ok else f"no plan: {status_name(p.status)}")
     ax.set(xlim=(-0.1, 1.3), ylim=(-1.0, 2.2), zlim=(0.0, 1.3))
     ax.set_box_aspect((1.4, 3.2, 1.3))  # equal scales
     ax.legend(fontsize=7, loc="upper left")
@@ -260,16 +156,53 @@ def tossable_grid(workspace, height, n=60) -> np.ndarray:
     return pts[np.asarray(workspace.is_tossable(pts))]
 
 
+def run(cfg: DictConfig, out_dir: pathlib.Path | None = None) -> tuple[int, dict]:
+    """The job without Hydra's runner: ``(exit status, plan summary)``; prints the plan."""
+    logging.getLogger("jax._src.xla_bridge").setLevel(logging.WARNING)  # no TPU probe line
+    try:
+        v = validate(cfg)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2, {"status": "INVALID_CONFIG", "message": str(e)}
+    import jax
+
+    if cfg.x64:
+        jax.config.update("jax_enable_x64", True)
+    enable_compilation_cache(cfg.compilation_cache)
+    from jaxtoss.planning.planner import PlanStatus, describe, plan_summary, plan_toss
+    from jaxtoss.planning.workspace import TossableWorkspace
+    from jaxtoss.status import status_message, status_name
+
+    workspace = v["workspace"] if v["workspace"] is not None else TossableWorkspace.default()
+    t0 = time.perf_counter()
+    try:
+        plan = plan_toss(v["position"], v["velocity"], eta=v["eta"], obj=v["object"],
+                         robot=v["robot"], workspace=workspace, config=v["planner"])
+        plan = jax.tree.map(np.asarray, jax.block_until_ready(plan))
+    except ValueError as e:  # e.g. a workspace trained for another object
+        print(f"error: {e}", file=sys.stderr)
+        return 2, {"status": "INVALID_CONFIG", "message": str(e)}
+    seconds = time.perf_counter() - t0
+    print(describe(plan))
+    print(f"planned in          {seconds:.2f} s (compilation included on a first run)")
+    summary = plan_summary(plan) | {"seconds": seconds, "object": v["object"].name}
+    if out_dir is not None:
+        (out_dir / cfg.plan_file).write_text(json.dumps(summary, indent=2) + "\n")
+        figure = out_dir / cfg.figure
+        plot_plan(plan, v["robot"], workspace, figure)
+        print(f"written             {out_dir / cfg.plan_file}, {figure}")
+    if int(plan.status) != PlanStatus.OK:
+        print(f"no plan: {status_name(plan.status)}: {status_message(plan.status)}",
+              file=sys.stderr)
+        return 1, summary
+    return 0, summary
+
+
 @hydra.main(config_path="pkg://jaxtoss.configs", config_name="toss", version_base="1.3")
 def _app(cfg: DictConfig) -> None:
-    from jaxtoss.robot import DualArm
-
-    out = plan_toss(cfg)
-    print(report(out))
-    out["tossable_grid"] = tossable_grid(out["workspace"], float(cfg.target.position[2]))
-    path = pathlib.Path(HydraConfig.get().runtime.output_dir) / cfg.figure
-    plot_plan(out, DualArm.from_config(cfg.robot), path)
-    print(f"figure              {path}")
+    code, _ = run(cfg, pathlib.Path(HydraConfig.get().runtime.output_dir))
+    if code:
+        sys.exit(code)
 
 
 def main() -> None:

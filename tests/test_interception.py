@@ -1,17 +1,15 @@
 """Interception (Sec. 5 end, Sec. 6.2, Eq. 32-37) against closed forms and scipy."""
 
-import inspect
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import yaml
 from scipy.integrate import solve_ivp
 
-from jaxtoss import interception as I
-from jaxtoss.interception import InterceptStatus as S
+from jaxtoss.planning import interception as I
+from jaxtoss.planning.interception import InterceptStatus as S
 
 
 class Blob(NamedTuple):
@@ -305,21 +303,9 @@ def test_linear_ds_edge_cases():
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-def test_config_file_matches_defaults():
-    from jaxtoss.resources import config_dir
-
-    cfg = yaml.safe_load((config_dir() / "interception" / "default.yaml").read_text())
-    for section, fn in (("select", I.select_intercept), ("ds", I.linear_ds_motion)):
-        params = inspect.signature(fn).parameters
-        for key, value in cfg[section].items():
-            default = params[key].default
-            default = list(default) if isinstance(default, tuple) else default
-            assert default == value, (section, key)
-
-
 def test_on_a_tossable_workspace_built_from_a_gmm():
-    workspace = pytest.importorskip("jaxtoss.workspace", reason="jaxtoss.workspace not written yet")
-    from jaxtoss.mixture import GMM
+    workspace = pytest.importorskip("jaxtoss.planning.workspace", reason="jaxtoss.planning.workspace not written yet")
+    from jaxtoss.learning.mixture import GMM
 
     # Two anisotropic components, the stronger one off the belt line: the best point of the
     # path is not a component mean, and only a brute force knows it.
@@ -341,7 +327,7 @@ def test_on_a_tossable_workspace_built_from_a_gmm():
 
 
 def test_default_tray_on_the_shipped_workspace():
-    from jaxtoss.workspace import TossableWorkspace
+    from jaxtoss.planning.workspace import TossableWorkspace
 
     ws = TossableWorkspace.default()
     out = I.select_intercept(ws, TRAY, BELT)

@@ -1,4 +1,4 @@
-"""Tests of jaxtoss.mixture against independent references.
+"""Tests of jaxtoss.learning.mixture against independent references.
 
 References used only here: the ``gmr`` package (GMR, Eq. 9), scikit-learn's
 ``GaussianMixture`` (EM, BIC), scipy's ``multivariate_normal`` (densities) and central finite
@@ -18,7 +18,7 @@ import yaml
 from scipy.stats import multivariate_normal
 from sklearn.mixture import GaussianMixture
 
-from jaxtoss import mixture as mx
+from jaxtoss.learning import mixture as mx
 from jaxtoss.resources import config_dir
 
 

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 import scipy_reference as ref
-from jaxtoss import planner as P
-from jaxtoss.mixture import GMM
-from jaxtoss.objects import TossObject
-from jaxtoss.release import ReleaseStatus, default_start
+from jaxtoss.planning import planner as P
+from jaxtoss.learning.mixture import GMM
+from jaxtoss.flight.objects import TossObject
+from jaxtoss.planning.release import ReleaseStatus, default_start
 from jaxtoss.robot import DualArm
 from jaxtoss.status import status_message
-from jaxtoss.workspace import TossableWorkspace
+from jaxtoss.planning.workspace import TossableWorkspace
 
 ROBOT = DualArm.default()
 BOX = TossObject.paper_box()
@@ -69,7 +69,7 @@ def test_jit_and_vmap_over_targets_agree_with_plan_toss():
     targets = np.array([[0.75, 2.0, 0.25], [0.7, 1.6, 0.25], [0.8, 2.3, 0.2]])
     velocities = np.array([[0.0, -0.3, 0.0], [0.0, -0.2, 0.0], [0.0, -0.45, 0.0]])
     ws = TossableWorkspace.default().astype(jnp.float32)
-    from jaxtoss.throwing_map import ThrowingMap
+    from jaxtoss.learning.throwing_map import ThrowingMap
 
     tmap = ThrowingMap.default().astype(jnp.float32)
     q0 = jnp.asarray(default_start(), jnp.float32)

@@ -20,7 +20,11 @@ import pytest
 from jax import lax
 from jax.extend import core as jcore
 
-from jaxtoss import interception, mixture, qp, shooting, throwing_map, workspace
+from jaxtoss.flight import shooting
+
+from jaxtoss.learning import mixture, throwing_map
+
+from jaxtoss.planning import interception, qp, workspace
 from jaxtoss._precision import highest_precision, kernel_precision, precision_override
 from jaxtoss.robot import DualArm, dual_grasp_kinematics
 from jaxtoss.robot.grasp import grasp_jacobians, grasp_pinv, object_pose_from_tools
@@ -265,7 +269,7 @@ def test_workspace_likelihood_and_interception(caller):
 
 def test_release_kernel(caller):
     # Imported here: a release.py being rewritten must not take the other tests down with it.
-    from jaxtoss import release
+    from jaxtoss.planning import release
 
     x, e = _targets(_float(), n=2)
     cfg = release.ReleaseConfig(max_iterations=2)

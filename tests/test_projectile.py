@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import scipy_reference as ref
-from jaxtoss import projectile as P
+from jaxtoss.flight import projectile as P
 
 
 def random_releases(n, seed=0, max_speed=8.0):

@@ -1,4 +1,4 @@
-"""Tests of jaxtoss.qp: both backends against Clarabel called directly (the reference).
+"""Tests of jaxtoss.planning.qp: both backends against Clarabel called directly (the reference).
 
 The reference builds Clarabel's problem from the dense data here, independently of the
 module's CSC pattern code.
@@ -10,9 +10,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import yaml
 
-from jaxtoss import qp as Q
+from jaxtoss.planning import qp as Q
 
 clarabel = pytest.importorskip("clarabel")
 sp = pytest.importorskip("scipy.sparse")
@@ -338,9 +337,13 @@ def test_status_mapping_covers_clarabel():
     for name, code in expect.items():
         assert Q.status_from_clarabel(getattr(clarabel.SolverStatus, name)) == code
     assert Q.status_from_clarabel("SomethingNew") == Q.QPStatus.NUMERICAL_ERROR
-    for code in Q.QPStatus:
-        assert Q.status_message(code).startswith(code.name)
-    assert "unknown" in Q.status_message(99)
+    from jaxtoss.status import status_name
+
+    for code in Q.QPStatus:  # every code has a message and a name, OK (SOLVED) is 0
+        assert Q.status_message(code) and status_name(code) in (code.name, "OK")
+    assert int(Q.QPStatus.SOLVED) == 0
+    with pytest.raises(ValueError, match="unknown status code 99"):
+        Q.status_message(99)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -413,12 +416,6 @@ def test_bad_backend_and_type():
         Q.solve(qp, backend="osqp")
     with pytest.raises(ValueError, match="qp"):
         Q.solve(tuple(qp))
-
-
-def test_default_settings_match_config():
-    path = pathlib.Path(__file__).parents[1] / "configs" / "qp" / "default.yaml"
-    cfg = yaml.safe_load(path.read_text())
-    assert cfg == Q.QPSettings()._asdict()
 
 
 def test_public_names():

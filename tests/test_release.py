@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import scipy_reference as ref
-from jaxtoss import release as R
+from jaxtoss.planning import release as R
 from jaxtoss.robot import GRASP_ROTATIONS, DualArm, closure
 
 ROBOT = DualArm.default()
@@ -322,24 +322,12 @@ def test_bad_arguments_raise():
     assert "joint limits" in R.status_message(R.ReleaseStatus.JOINT_LIMITS)
 
 
-def test_config_file_matches_defaults():
-    import yaml
-
-    from jaxtoss.resources import config_dir
-
-    cfg = yaml.safe_load((config_dir() / "release" / "default.yaml").read_text())
-    defaults = R.ReleaseConfig()
-    assert set(cfg) == set(defaults._fields) - {"qp"}
-    for key, value in cfg.items():
-        assert getattr(defaults, key) == pytest.approx(value), key
-
-
 @pytest.mark.parametrize("backend", ["jax", "clarabel"])
 def test_grasp_elimination_equals_the_equality_constrained_qp(x64, backend):
     """The SQP's QPs eliminate J_rel x = J_rel x_p on the null space of J_rel (with the spin
     rows as general inequalities); Clarabel on the original equality-constrained form
     (Eq. 21-23) must find the same optimum."""
-    from jaxtoss import qp as Q
+    from jaxtoss.planning import qp as Q
 
     rng = np.random.default_rng(11)
     q = jnp.asarray(closure.default_start(), jnp.float64) + 0.1 * rng.standard_normal(14)

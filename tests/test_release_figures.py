@@ -6,7 +6,7 @@ import pathlib
 import numpy as np
 import pytest
 
-from jaxtoss import release as R
+from jaxtoss.planning import release as R
 from jaxtoss.robot import DualArm
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]

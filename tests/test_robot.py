@@ -294,7 +294,6 @@ def test_config_file_matches_default():
     cfg = yaml.safe_load((config_dir() / "robot" / "default.yaml").read_text())
     for a, b in zip(DualArm.from_config(cfg).arms, DualArm.default().arms):
         assert_arms_equal(a, b)
-    assert cfg["box_size"] == [0.26, 0.26, 0.26]
 
 
 def test_scene_layout_and_mjx():

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import scipy_reference as ref
-from jaxtoss import projectile as P
-from jaxtoss import shooting as S
+from jaxtoss.flight import projectile as P
+from jaxtoss.flight import shooting as S
 
 
 def domain_points(n, seed=0):

@@ -9,8 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxtoss import mixture, projectile, shooting
-from jaxtoss import throwing_map as T
+from jaxtoss.flight import projectile, shooting
+
+from jaxtoss.learning import mixture
+from jaxtoss.learning import throwing_map as T
 from jaxtoss.resources import asset_path
 
 CONE = 5 * math.pi / 12

@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
 
-from jaxtoss import mixture, release
-from jaxtoss import workspace as W
-from jaxtoss.projectile import eta_of
+from jaxtoss.learning import mixture
+
+from jaxtoss.planning import release
+from jaxtoss.planning import workspace as W
+from jaxtoss.flight.projectile import eta_of
 
 
 def _scipy_likelihood(ws, x):

@@ -1,4 +1,4 @@
-# EM defaults of jaxtoss.mixture.fit / select_bic (the code's defaults; a test checks they agree).
+# EM defaults of jaxtoss.learning.mixture.fit / select_bic (the code's defaults; a test checks they agree).
 max_iter: 200        # EM iteration budget per restart
 tol: 0.001           # stop when the mean log-likelihood per sample changes by less (sklearn's tol)
 reg_covar: 1.0e-6    # added to every covariance diagonal (raw data units, as sklearn)

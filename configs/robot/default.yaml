@@ -9,6 +9,3 @@ base_positions:
   - [0.0, -0.51, 0.0]
 # Pad distance beyond the flange along flange z (authors' simulation; 0.175 / 0.195 real).
 tool_length: 0.115
-# The box of the paper's trials, held between the pads on its +-y faces.
-box_size: [0.26, 0.26, 0.26]
-box_mass: 1.9

@@ -1,4 +1,4 @@
-# Minimum-speed shooting solver (jaxtoss.shooting.min_speed_release) and free-flight integration.
+# Minimum-speed shooting solver (jaxtoss.flight.shooting.min_speed_release) and free-flight integration.
 max_speed: 15.0      # m/s; faster releases count as unreachable
 iterations: 30       # Newton iteration budget (typically 3-7 are used)
 landing_tol: 1.0e-4  # m; accepted distance between the verified landing and the point

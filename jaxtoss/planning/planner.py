@@ -9,7 +9,7 @@ Problems P1 and P2 of Bombile & Billard chained, for a target (the tray on the c
    ``max_candidates - 1`` further tossable points of the path, most likely first and at least
    ``candidate_spacing`` seconds apart (the workspace model is a likelihood, not a guarantee).
 2. **How to release** (Sec. 4, Algorithm 1): the feasible release state at each candidate in
-   turn (``jaxtoss.release``), until one is feasible.
+   turn (``jaxtoss.planning.release``), until one is feasible.
 3. **When to start** (Sec. 6.2, Eq. 33-37): the flight time of that release to the landing
    point, the robot's path from ``pick_position`` to the release under the linear DS (Eq. 35,
    ``linear_ds_motion``) and the target's state-to-go. A candidate the robot cannot make in
@@ -40,10 +40,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtoss import projectile, release, throwing_map
+from jaxtoss.flight import projectile
+
+from jaxtoss.learning import throwing_map
+
+from jaxtoss.planning import release
 from jaxtoss._checks import check_array
 from jaxtoss._precision import highest_precision
-from jaxtoss.interception import (
+from jaxtoss.planning.interception import (
     Intercept,
     InterceptStatus,
     RobotMotion,
@@ -53,8 +57,8 @@ from jaxtoss.interception import (
     _state_to_go_kernel,
     ds_motion_kernel,
 )
-from jaxtoss.objects import TossObject
-from jaxtoss.release import ReleaseConfig, ReleaseState, ReleaseStatus
+from jaxtoss.flight.objects import TossObject
+from jaxtoss.planning.release import ReleaseConfig, ReleaseState, ReleaseStatus
 from jaxtoss.robot import DualArm
 from jaxtoss.status import register
 
@@ -65,7 +69,9 @@ __all__ = [
     "PlanStatus",
     "PlannerConfig",
     "TossPlan",
+    "describe",
     "plan_kernel",
+    "plan_summary",
     "plan_toss",
     "replan",
 ]
@@ -478,7 +484,7 @@ def _prepared(robot, tmap, workspace, obj: TossObject, dtype):
     if hit is not None and hit[0] is robot and hit[1] is tmap and hit[2] is workspace:
         _PREPARED.move_to_end(key)
         return hit[3]
-    from jaxtoss.workspace import TossableWorkspace
+    from jaxtoss.planning.workspace import TossableWorkspace
 
     r = release._default_robot() if robot is None else robot
     t = throwing_map.ThrowingMap.default() if tmap is None else tmap
@@ -500,7 +506,7 @@ def _front(target_position, target_velocity, eta, obj, robot, workspace, throwin
                         ("target_velocity", target_velocity)):
         if np.shape(value) != (3,):
             raise ValueError(f"{name}: expected shape (3,), got {np.shape(value)}; for many "
-                             "targets vmap plan_kernel (see jaxtoss.planner)")
+                             "targets vmap plan_kernel (see jaxtoss.planning.planner)")
     if not isinstance(config, PlannerConfig):
         raise TypeError(f"config: expected a PlannerConfig, got {type(config).__name__}")
     obj = TossObject.paper_box() if obj is None else obj
@@ -579,3 +585,117 @@ def replan(plan: TossPlan, target_position, target_velocity, *, eta=None,
         ReleaseStatus.INVALID_INPUT, ReleaseStatus.BAD_START)
     return _front(target_position, target_velocity, eta, obj, robot, workspace, throwing_map_,
                   release_orientation, q_prev if holds else None, config)
+
+
+# --------------------------------------------------------------------------------------------
+# Reading a plan.
+
+
+def _vec(v, digits=3) -> str:
+    return "[" + ", ".join(f"{x:.{digits}f}" for x in np.asarray(v, float).ravel()) + "]"
+
+
+def plan_summary(plan: TossPlan) -> dict:
+    """A plan as plain Python (JSON-ready): statuses by name, arrays as lists, SI units.
+
+    Only what the outcome makes meaningful: a plan that is not OK carries its status, the
+    reason in words and the candidates tried, not a release or a start time.
+    """
+    from jaxtoss.status import status_message, status_name
+
+    p = jax.tree.map(np.asarray, plan)
+    ok = int(p.status) == PlanStatus.OK
+
+    def fl(x):
+        return float(x) if np.isfinite(x) else None
+
+    out = {
+        "status": status_name(p.status),
+        "message": status_message(p.status),
+        "target": {"position": p.target_position.tolist(),
+                   "velocity": p.target_velocity.tolist()},
+        "eta": float(p.eta),
+        "candidates": [
+            {"time": float(t), "landing_position": x.tolist(), "likelihood": float(lk),
+             "release_status": status_name(st) if st >= 0 else None,
+             "start_time": fl(s0), "usable": bool(u)}
+            for t, x, lk, st, s0, u, tr in zip(p.candidates.time, p.candidates.landing_position,
+                                                p.candidates.likelihood,
+                                                p.candidates.release_status,
+                                                p.candidates.start_time, p.candidates.usable,
+                                                p.candidates.tried) if tr],
+        "intercept": {"status": status_name(p.intercept.status),
+                      "tossable": bool(p.intercept.tossable),
+                      "position": p.intercept.position.tolist(),
+                      "time": float(p.intercept.time),
+                      "likelihood": float(p.intercept.likelihood)},
+    }
+    if ok:
+        r = p.release
+        out.update(
+            landing_position=p.landing_position.tolist(),
+            release={"status": status_name(r.status), "q": r.q.tolist(), "dq": r.dq.tolist(),
+                     "position": r.position.tolist(), "velocity": r.velocity.tolist(),
+                     "speed": float(np.linalg.norm(r.velocity)),
+                     "angular_velocity": r.angular_velocity.tolist(),
+                     "landing_error": float(r.landing_error),
+                     "iterations": int(r.iterations)},
+            min_speed=float(p.min_speed),
+            flight_time=float(p.flight_time),
+            robot_path={"length": float(p.motion.path_length),
+                        "duration": float(p.motion.duration),
+                        "average_speed": float(p.motion.average_speed)},
+            state_to_go={"position": p.state_to_go.position.tolist(),
+                         "distance": float(p.state_to_go.distance),
+                         "interception_duration": float(p.state_to_go.interception_duration)},
+            start_time=float(p.start_time),
+        )
+    return out
+
+
+def describe(plan: TossPlan) -> str:
+    """The plan in words, one coherent outcome: the toss when OK, else why there is none."""
+    from jaxtoss.status import status_message, status_name
+
+    p = jax.tree.map(np.asarray, plan)
+    lines = [f"target              at {_vec(p.target_position)} m moving "
+             f"{_vec(p.target_velocity)} m/s; eta {float(p.eta):.5f} 1/m"]
+    tried = [i for i in range(len(p.candidates.tried)) if p.candidates.tried[i]]
+    for i in tried:
+        c = p.candidates
+        when = (f"start in {float(c.start_time[i]):.2f} s" if np.isfinite(c.start_time[i])
+                else "no start time")
+        lines.append(f"  candidate         {_vec(c.landing_position[i])} at t = "
+                     f"{float(c.time[i]):.2f} s, likelihood {float(c.likelihood[i]):.3f}: "
+                     f"release {status_name(c.release_status[i])}"
+                     + (f", {when}" if c.release_status[i] == 0 else "")
+                     + (" (chosen)" if c.usable[i] else ""))
+    if int(p.status) != PlanStatus.OK:
+        lines.append(f"no plan             {status_name(p.status)}: {status_message(p.status)}")
+        if not tried:
+            lines.append(f"  intercept search  {status_name(p.intercept.status)}: "
+                         f"{status_message(p.intercept.status)}")
+        return "\n".join(lines)
+    r, go, m = p.release, p.state_to_go, p.motion
+    standing = int(p.intercept.status) == InterceptStatus.TARGET_STATIONARY
+    lines += [
+        f"intercept           {_vec(p.intercept.position)} m (tray) in "
+        f"{float(p.intercept.time):.3f} s, likelihood {float(p.intercept.likelihood):.3f}; the "
+        f"box's centre lands at {_vec(p.landing_position)}",
+        f"release             {int(r.iterations)} SQP iterations; box at {_vec(r.position)} m, "
+        f"velocity {_vec(r.velocity)} m/s (speed {float(np.linalg.norm(r.velocity)):.3f}; "
+        f"least possible from there {float(p.min_speed):.3f})",
+        f"  landing error     {float(r.landing_error) * 1e3:.1f} mm (exact free flight); spin "
+        f"{float(np.linalg.norm(r.angular_velocity)):.3f} rad/s",
+        f"  q left  (rad)     {_vec(r.q[:7])}",
+        f"  q right (rad)     {_vec(r.q[7:])}",
+        f"  dq left (rad/s)   {_vec(r.dq[:7])}",
+        f"  dq right (rad/s)  {_vec(r.dq[7:])}",
+        f"flight              {float(p.flight_time):.3f} s",
+        f"robot path (DS)     {float(m.path_length):.3f} m at {float(m.average_speed):.3f} m/s "
+        f"average: {float(m.duration):.3f} s",
+        ("start               now: the target stands still" if standing else
+         f"start               in {float(p.start_time):.3f} s, when the tray is at "
+         f"{_vec(go.position)} m ({float(go.distance):.3f} m before the intercept)"),
+    ]
+    return "\n".join(lines)

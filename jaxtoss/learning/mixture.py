@@ -215,7 +215,7 @@ class BICResult(NamedTuple):
 def _check_gmm(name: str, gmm: GMM) -> None:
     """Shape checks of a GMM passed to a public entry point."""
     if not isinstance(gmm, GMM):
-        raise ValueError(f"{name}: expected a jaxtoss.mixture.GMM, got {type(gmm).__name__}")
+        raise ValueError(f"{name}: expected a jaxtoss.learning.mixture.GMM, got {type(gmm).__name__}")
     if is_traced(*gmm):
         return
     w, m, c = (np.shape(a) for a in gmm)

@@ -26,7 +26,7 @@ Three solvers, all batched over leading dimensions and jit/vmap compatible:
 
     i.e. the target lies on the envelope of the speed-``v`` trajectories. ``F`` and its Jacobian
     (second derivatives of ``z_c``) come from jax forward-mode autodiff through the RK4 rollout
-    of ``jaxtoss.projectile``. Steps are damped and the solution is verified: it must descend
+    of ``jaxtoss.flight.projectile``. Steps are damped and the solution is verified: it must descend
     through the target plane within ``landing_tol`` of the point, at a speed of at most
     ``max_speed``, else ``converged`` is False.
 
@@ -47,7 +47,7 @@ import functools
 
 from jaxtoss._checks import bucket_size, check_array, check_range, pad_rows
 from jaxtoss._precision import highest_precision
-from jaxtoss.projectile import DEFAULT_MAX_TIME, DEFAULT_STEP, GRAVITY, first_crossing
+from jaxtoss.flight.projectile import DEFAULT_MAX_TIME, DEFAULT_STEP, GRAVITY, first_crossing
 
 __all__ = [
     "ShootingResult",

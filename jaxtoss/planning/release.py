@@ -35,7 +35,7 @@ minimum speed (Eq. 18). Each iteration ``k``, at the state ``(q_k, dq_k)``:
 6. update (Eq. 19): ``q += dt dq + dt^2 ddq*``, ``dq += dt ddq*``.
 
 Stopping (Sec. 4.3): a feasible state whose release ``(x_r(q_k), xdot^f)`` lands within
-``landing_tol`` of ``x_l`` under the *exact* free-flight model (``jaxtoss.projectile``, not only
+``landing_tol`` of ``x_l`` under the *exact* free-flight model (``jaxtoss.flight.projectile``, not only
 the learned map); or the cost of Eq. 18 on a plateau for ``plateau_iterations``; or
 ``max_iterations``. Beyond the paper, a candidate landing within ``polish_radius`` is
 *polished*: Gauss-Newton steps on the exact landing error in joint-velocity space (the landing
@@ -54,7 +54,7 @@ orientation (``orientation_tol``), its spin (``max_release_spin``), the velocity
 ``|J_c dq|`` (``grasp_tol``) and the exact landing (``landing_tol``); the status names the first
 check that failed.
 
-Both QP levels go through ``jaxtoss.qp.solve``: ``backend="clarabel"`` (host callback) or
+Both QP levels go through ``jaxtoss.planning.qp.solve``: ``backend="clarabel"`` (host callback) or
 ``"jax"`` (batched interior point; ``solve_release_batch`` vmaps it). The whole solve is one
 ``lax.while_loop`` compiled once per (backend, config, robot structure).
 
@@ -65,6 +65,7 @@ References:
 from __future__ import annotations
 
 import collections
+import dataclasses
 import enum
 import functools
 import math
@@ -74,7 +75,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtoss import projectile, qp, throwing_map
+from jaxtoss.flight import projectile
+
+from jaxtoss.learning import throwing_map
+
+from jaxtoss.planning import qp
 from jaxtoss._checks import check_array, is_traced
 from jaxtoss._precision import highest_precision
 from jaxtoss.robot import DualArm, dual_grasp_kinematics, dual_tool_kinematics
@@ -88,7 +93,7 @@ from jaxtoss.robot.closure import (
     relative_jacobian,
     rotation_error,
 )
-from jaxtoss.status import register
+from jaxtoss.status import register, status_message
 
 __all__ = [
     "ReleaseCheck",
@@ -145,15 +150,10 @@ class ReleaseStatus(enum.IntEnum):
     BAD_START = 113  # q0 does not hold the box
 
 
-def status_message(status) -> str:
-    """Text for a ``ReleaseStatus`` code (``jaxtoss.status.status_message`` for any stage)."""
-    from jaxtoss.status import status_message as message
-
-    return message(status)
-
-
-class ReleaseConfig(NamedTuple):
-    """SQP settings (hashable: static under jit). Defaults mirror ``configs/release/default.yaml``.
+@dataclasses.dataclass(frozen=True)
+class ReleaseConfig:
+    """SQP settings (hashable: static under jit; the one source of the defaults, served to
+    Hydra by ``jaxtoss.config``).
 
     Attributes:
       dt: step length of Eq. 19 (s).
@@ -194,7 +194,7 @@ class ReleaseConfig(NamedTuple):
       polish_tol: landing error (m) below which a candidate is left as it is.
       polish_damping: proximal weight of a polish step.
       polish_weight: weight of the landing residual against the angular-velocity term.
-      qp: ``jaxtoss.qp.QPSettings`` of both levels. An approximate QP step is enough inside
+      qp: ``jaxtoss.planning.qp.QPSettings`` of both levels. An approximate QP step is enough inside
         the SQP (the next iteration corrects it, and the returned state's limits, grasp and
         landing are verified independently), hence the loose ``reduced_tol_factor``.
     """
@@ -352,7 +352,7 @@ def check_release(q, dq, landing_position, eta, *, robot: DualArm | None = None,
                   config: ReleaseConfig = ReleaseConfig()) -> ReleaseCheck:
     """Check a release state ``(q, dq)`` from forward kinematics alone (no solver state).
 
-    Single instance (jitted); batch with ``jax.vmap`` over ``jaxtoss.release._check_kernel``.
+    Single instance (jitted); batch with ``jax.vmap`` over ``jaxtoss.planning.release._check_kernel``.
 
     Args:
       q: (14,) joint positions, left arm first.
@@ -692,8 +692,18 @@ def _guarded_kernel(robot, tmap, target, eta, q0, r_des, box_width, cfg, backend
     safe_target = jnp.where(run, target, jnp.array([1.0, 0.0, 0.25], target.dtype))
     safe_eta = jnp.where(run, eta, jnp.asarray(lo, eta.dtype))
     safe_r = jnp.where(valid, r_des, jnp.eye(3, dtype=r_des.dtype))
-    out = _release_kernel(robot, tmap, safe_target, safe_eta, safe_q0, safe_r, safe_width, cfg,
-                          backend)
+    kernel = functools.partial(_release_kernel, cfg=cfg, backend=backend)
+
+    def skipped(*a):  # nothing to solve: the start state, no iterations, landing inf
+        shape = jax.eval_shape(kernel, *a)
+        blank = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shape)
+        inf = jnp.asarray(jnp.inf, safe_q0.dtype)
+        return blank._replace(q=safe_q0, rotation=jnp.eye(3, dtype=safe_q0.dtype),
+                              landing_error=inf,
+                              check=blank.check._replace(landing_error=inf))
+
+    out = jax.lax.cond(run, kernel, skipped, robot, tmap, safe_target, safe_eta, safe_q0,
+                       safe_r, safe_width)
     status = jnp.where(~valid, ReleaseStatus.INVALID_INPUT,
                        jnp.where(~eta_ok, ReleaseStatus.ETA_OUT_OF_RANGE,
                                  jnp.where(~start_ok, ReleaseStatus.BAD_START, out.status)))

@@ -76,6 +76,7 @@ References:
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import functools
 import threading
@@ -87,6 +88,7 @@ import numpy as np
 
 from jaxtoss._checks import is_traced
 from jaxtoss._precision import highest_precision
+from jaxtoss.status import register, status_message
 
 __all__ = [
     "QP",
@@ -137,46 +139,36 @@ class QP(NamedTuple):
     u_ineq: jax.Array
 
 
+@register({
+    "UNSOLVED": "not solved",
+    "ALMOST_SOLVED": "solved to the reduced tolerance",
+    "PRIMAL_INFEASIBLE": "primal infeasible: the constraints admit no point",
+    "DUAL_INFEASIBLE": "dual infeasible: the objective is unbounded below",
+    "ALMOST_PRIMAL_INFEASIBLE": "primal infeasible to the reduced tolerance",
+    "ALMOST_DUAL_INFEASIBLE": "dual infeasible to the reduced tolerance",
+    "MAX_ITERATIONS": "iteration budget exhausted",
+    "MAX_TIME": "time limit reached",
+    "INSUFFICIENT_PROGRESS": "insufficient progress (step length collapsed)",
+    "NUMERICAL_ERROR": "numerical error (non-finite iterate or failed factorisation)",
+    "INVALID_INPUT": "invalid input (NaN/inf data or impossible bounds)",
+})
 class QPStatus(enum.IntEnum):
-    """Solver status shared by both backends (an ``int32`` in :class:`QPSolution`)."""
+    """Solver status shared by both backends (an ``int32`` in :class:`QPSolution`; codes of
+    ``jaxtoss.status``: ``SOLVED`` is ``OK``, 0)."""
 
-    UNSOLVED = 0
-    SOLVED = 1
-    ALMOST_SOLVED = 2
-    PRIMAL_INFEASIBLE = 3
-    DUAL_INFEASIBLE = 4
-    ALMOST_PRIMAL_INFEASIBLE = 5
-    ALMOST_DUAL_INFEASIBLE = 6
-    MAX_ITERATIONS = 7
-    MAX_TIME = 8
-    INSUFFICIENT_PROGRESS = 9
-    NUMERICAL_ERROR = 10
-    INVALID_INPUT = 11
-
-
-_MESSAGES = {
-    QPStatus.UNSOLVED: "not solved",
-    QPStatus.SOLVED: "solved to tolerance",
-    QPStatus.ALMOST_SOLVED: "solved to the reduced tolerance",
-    QPStatus.PRIMAL_INFEASIBLE: "primal infeasible: the constraints admit no point",
-    QPStatus.DUAL_INFEASIBLE: "dual infeasible: the objective is unbounded below",
-    QPStatus.ALMOST_PRIMAL_INFEASIBLE: "primal infeasible to the reduced tolerance",
-    QPStatus.ALMOST_DUAL_INFEASIBLE: "dual infeasible to the reduced tolerance",
-    QPStatus.MAX_ITERATIONS: "iteration budget exhausted",
-    QPStatus.MAX_TIME: "time limit reached",
-    QPStatus.INSUFFICIENT_PROGRESS: "insufficient progress (step length collapsed)",
-    QPStatus.NUMERICAL_ERROR: "numerical error (non-finite iterate or failed factorisation)",
-    QPStatus.INVALID_INPUT: "invalid input (NaN/inf data or impossible bounds)",
-}
-
-
-def status_message(status) -> str:
-    """Human-readable message for a status code (int, numpy/JAX scalar or QPStatus)."""
-    try:
-        code = QPStatus(int(status))
-    except ValueError:
-        return f"unknown status {int(status)}"
-    return f"{code.name}: {_MESSAGES[code]}"
+    SOLVED = 0
+    OK = 0  # alias of SOLVED
+    UNSOLVED = 701
+    ALMOST_SOLVED = 702
+    PRIMAL_INFEASIBLE = 703
+    DUAL_INFEASIBLE = 704
+    ALMOST_PRIMAL_INFEASIBLE = 705
+    ALMOST_DUAL_INFEASIBLE = 706
+    MAX_ITERATIONS = 707
+    MAX_TIME = 708
+    INSUFFICIENT_PROGRESS = 709
+    NUMERICAL_ERROR = 710
+    INVALID_INPUT = 711
 
 
 def is_infeasible(status):
@@ -185,8 +177,10 @@ def is_infeasible(status):
     return (status == QPStatus.PRIMAL_INFEASIBLE) | (status == QPStatus.ALMOST_PRIMAL_INFEASIBLE)
 
 
-class QPSettings(NamedTuple):
-    """Solver settings (hashable: a static argument under jit). Defaults: configs/qp/default.yaml.
+@dataclasses.dataclass(frozen=True)
+class QPSettings:
+    """Solver settings (hashable: a static argument under jit; the one source of the defaults,
+    served to Hydra by ``jaxtoss.config``).
 
     Attributes:
       max_iter: interior-point iteration budget of the jax backend.
@@ -221,7 +215,8 @@ class QPSettings(NamedTuple):
             reg=1e-11 if f64 else 1e-7,
             rank_tol=1e-10 if f64 else 1e-5,
         )
-        return self._replace(**{k: v for k, v in defaults.items() if getattr(self, k) is None})
+        return dataclasses.replace(
+            self, **{k: v for k, v in defaults.items() if getattr(self, k) is None})
 
 
 class QPSolution(NamedTuple):
@@ -741,7 +736,7 @@ def _clarabel_one(P, q, A, b, lo, hi, G, gl, gu, s: QPSettings, s_in: QPSettings
     pat = _pattern(n, m, p, fl.tobytes(), fu.tobytes(), fgl.tobytes(), fgu.tobytes())
     Pd, Ad = pat.values(0.5 * (P + P.T), A, G)
     bvec = np.concatenate([b, -lo[pat.il], hi[pat.iu], -gl[pat.gl], gu[pat.gu]])
-    key = tuple(s)
+    key = dataclasses.astuple(s)
     locked = pat.lock.acquire(blocking=False)
     try:
         if locked and pat.solver is not None and pat.settings_key == key:

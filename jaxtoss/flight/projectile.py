@@ -120,7 +120,7 @@ def eta_of(mass, drag_coefficient, area, air_density=1.2):
 
 # --------------------------------------------------------------------------------------------
 # Kernels on one flight. ``state`` is (2, d): row 0 position, row 1 velocity, d = 2 (planar
-# (r, z), used by jaxtoss.shooting) or d = 3; gravity acts on the last coordinate.
+# (r, z), used by jaxtoss.flight.shooting) or d = 3; gravity acts on the last coordinate.
 
 
 def _safe_norm(v):
@@ -233,7 +233,7 @@ def first_crossing(state0, eta, level, *, axis, descending, step, max_time, earl
     # Newton on tau in [0, h]. Descending through a height the residual is concave in tau, so
     # Newton started at the step's end (residual <= 0) converges monotonically to the last,
     # descending root even when the apex lies inside the step. Upwards (the r coordinate of
-    # jaxtoss.shooting, monotone) it starts from the linear interpolation of the end points.
+    # jaxtoss.flight.shooting, monotone) it starts from the linear interpolation of the end points.
     if descending:
         tau = jnp.broadcast_to(h, ())
     else:
@@ -252,7 +252,7 @@ def first_crossing(state0, eta, level, *, axis, descending, step, max_time, earl
     tau = jax.lax.fori_loop(0, _NEWTON_ITERS, lambda _, t: newton(t, consts), tau)
     # Two final, differentiable Newton updates started at the root: the first carries the exact
     # implicit-function derivative d tau / d inputs = -(d f / d inputs) / (d f / d tau), the
-    # second makes second derivatives exact as well (jaxtoss.shooting needs Hessians).
+    # second makes second derivatives exact as well (jaxtoss.flight.shooting needs Hessians).
     tau = newton(newton(tau))
     return rk4_step(s_k, eta, tau), t_k + tau, reached
 

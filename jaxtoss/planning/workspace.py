@@ -12,14 +12,14 @@ the paper it is learned in three steps:
    is by blocks of ``BLOCK`` points with their own seeds, so the first ``n`` points are the
    same for every larger ``n``: a larger run reuses every labelled chunk of a smaller one.
 2. **Labelling** (``label``): each point is labelled feasible when the release-state solver
-   (Algorithm 1, Eq. 23; ``jaxtoss.release.solve_release_batch``) finds a feasible release
+   (Algorithm 1, Eq. 23; ``jaxtoss.planning.release.solve_release_batch``) finds a feasible release
    state that lands on it. ``label`` works in chunks, prints progress (rate, time to go), and
    writes each chunk to its own file named by a digest of its points, eta and a description
    of the solver (``tag``: the app puts its settings and source files in it), so an interrupted run resumes, and a rerun with a larger ``n`` (same
    seed and chunk size) only labels the new points. Any callable with the signature of
    ``solve_release_batch`` can replace the solver (tests use a cheap stand-in).
 3. **Model** (``fit_workspace``): a GMM of the feasible points, K chosen by BIC among the
-   candidates (the paper found 13), EM initialised by k-means (``jaxtoss.mixture``). A
+   candidates (the paper found 13), EM initialised by k-means (``jaxtoss.learning.mixture``). A
    position ``x`` is tossable when its likelihood (Eq. 30)
 
        P(x | M_toss) = sum_k pi_k N(x | mu_k, Sigma_k)
@@ -78,11 +78,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtoss import mixture
+from jaxtoss.learning import mixture
 from jaxtoss._checks import check_array, check_range, is_traced
 from jaxtoss._precision import highest_precision
 from jaxtoss.resources import asset_path, read_npz
-from jaxtoss.shooting import sample_sector
+from jaxtoss.flight.shooting import sample_sector
 
 __all__ = [
     "BOX_ETA",
@@ -132,7 +132,7 @@ N_COMPONENTS = (8, 12, 13, 16, 20, 24, 28, 32, 40)
 BLOCK = 4096
 """Points per independently seeded sampling block (prefix-stable sampling)."""
 
-_FORMAT = "jaxtoss.workspace"
+_FORMAT = "jaxtoss.workspace"  # the file format's name (kept when the module moved)
 _VERSION = 1
 _LABEL_FIELDS = ("feasible", "status", "landing_error", "iterations")
 
@@ -199,7 +199,7 @@ class LabelledSet(NamedTuple):
       points: (N, 3) positions (world frame, m).
       eta: () drag parameter of the object (1/m).
       feasible: (N,) bool, a feasible release state lands on the point.
-      status: (N,) int32 ``jaxtoss.release.ReleaseStatus``.
+      status: (N,) int32 ``jaxtoss.planning.release.ReleaseStatus``.
       landing_error: (N,) landing error of the solver's release (m).
       iterations: (N,) int32 SQP iterations.
       heldout: (N,) bool, the held-out validation split (all False before ``split``).
@@ -254,7 +254,7 @@ def label(points, eta: float, *, chunk_size: int = 256, out_dir=None, tag: str =
         files are reused only when it matches.
       labeller: ``f(points (n, 3), eta) -> obj`` with attributes ``feasible``, ``status``,
         ``landing_error``, ``iterations`` of shape (n,) (a ``ReleaseState`` qualifies);
-        default ``jaxtoss.release.solve_release_batch`` with its defaults.
+        default ``jaxtoss.planning.release.solve_release_batch`` with its defaults.
       progress: called with one line per chunk (rate in points/s, time to go); None: silent.
 
     Returns:
@@ -269,7 +269,7 @@ def label(points, eta: float, *, chunk_size: int = 256, out_dir=None, tag: str =
     if not (isinstance(chunk_size, int | np.integer) and chunk_size >= 1):
         raise ValueError(f"chunk_size: need an int >= 1, got {chunk_size!r}")
     if labeller is None:
-        from jaxtoss.release import solve_release_batch as labeller
+        from jaxtoss.planning.release import solve_release_batch as labeller
     say = progress or (lambda _: None)
     folder = None if out_dir is None else pathlib.Path(out_dir)
     if folder is not None:

@@ -3,7 +3,7 @@
 ``ThrowingMap`` predicts the minimum-speed release velocity ``v_r(x_bar, eta)`` (Eq. 9 / 43) for
 a landing point ``x_bar`` relative to the release point, and its Jacobian ``dv_r / dx_bar``
 (the ``J_vr`` of Eq. 11; Appendix 9.1). It is a Gaussian mixture regression (GMR,
-``jaxtoss.mixture``) trained on minimum-speed shooting solutions (``jaxtoss.shooting``).
+``jaxtoss.learning.mixture``) trained on minimum-speed shooting solutions (``jaxtoss.flight.shooting``).
 
 Three parameterisations of the regression are implemented (``PARAMETERISATIONS``); the
 comparison is in ``docs/throwing_map.md``:
@@ -41,7 +41,7 @@ similarity variables the training data cover the whole rectangle
 ``alpha in [-cone, cone]`` x ``s in [0, eta_max rho_max]`` that the explicit checks admit.
 
 ``refine`` corrects a velocity by Newton steps on the landing error through the differentiable
-rollout ``jaxtoss.projectile.landing`` (least-norm update of the full velocity), so that the
+rollout ``jaxtoss.flight.projectile.landing`` (least-norm update of the full velocity), so that the
 release lands within 1 mm.
 
 References:
@@ -64,10 +64,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtoss import mixture
+from jaxtoss.learning import mixture
 from jaxtoss._checks import check_array, is_traced
 from jaxtoss._precision import highest_precision
-from jaxtoss.projectile import DEFAULT_MAX_TIME, DEFAULT_STEP, GRAVITY, landing
+from jaxtoss.flight.projectile import DEFAULT_MAX_TIME, DEFAULT_STEP, GRAVITY, landing
 from jaxtoss.resources import read_npz
 
 __all__ = [
@@ -91,7 +91,7 @@ PARAMETERISATIONS = ("similarity", "planar", "cartesian")
 DOMAIN_TOL = 1e-6
 """Relative tolerance of the domain checks (eta, reach, cone)."""
 
-_FORMAT = "jaxtoss.throwing_map"
+_FORMAT = "jaxtoss.throwing_map"  # the file format's name (kept when the module moved)
 _VERSION = 1
 _ARRAY_KEYS = ("in_loc", "in_scale", "out_loc", "out_scale")
 _N_IN = {"similarity": 2, "planar": 3, "cartesian": 4}

@@ -36,7 +36,7 @@ Everything is jit-able; bad input yields a status (``InterceptStatus``), never a
 inside jit and never a NaN. Eager calls check shapes (``ValueError`` naming the argument);
 non-finite values become ``INVALID_INPUT`` in both modes. One target per call: batch with
 ``jax.vmap``. The ``workspace`` is any object with ``.likelihood(x (..., 3)) -> (...)`` and
-``.threshold`` (``jaxtoss.workspace.TossableWorkspace`` or a stand-in); under ``jax.jit`` it
+``.threshold`` (``jaxtoss.planning.workspace.TossableWorkspace`` or a stand-in); under ``jax.jit`` it
 must be a pytree or be closed over.
 
 References:
@@ -56,6 +56,7 @@ import jax.numpy as jnp
 
 from jaxtoss._checks import check_array
 from jaxtoss._precision import highest_precision
+from jaxtoss.status import register
 
 __all__ = [
     "InterceptStatus",
@@ -81,15 +82,25 @@ DEFAULT_SAMPLES = 201
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 
 
+@register({
+    "NO_TOSSABLE_POINT": "the target's path never reaches the tossable likelihood threshold "
+    "within the horizon",
+    "TARGET_STATIONARY": "the target stands still: its current position is the only candidate "
+    "(the robot may start at once when it is tossable)",
+    "MOVING_AWAY": "the target moves away from the robot with no tossable point ahead",
+    "INVALID_INPUT": "non-finite input, or an empty or negative time window or speed",
+    "TOO_LATE": "the robot would have had to start in the past",
+})
 class InterceptStatus(enum.IntEnum):
-    """Why an interception plan is or is not usable (``Intercept.status``, ``StateToGo.status``)."""
+    """Why an interception plan is or is not usable (``Intercept.status``, ``StateToGo.status``;
+    codes of ``jaxtoss.status``)."""
 
     OK = 0
-    NO_TOSSABLE_POINT = 1  # the path within the horizon never reaches the threshold
-    TARGET_STATIONARY = 2  # speed below ``stationary_speed``: no path to search, no timing
-    MOVING_AWAY = 3  # receding from the robot with no tossable point ahead
-    INVALID_INPUT = 4  # non-finite input, or an empty / negative time window or speed
-    TOO_LATE = 5  # (state_to_go) the robot would have had to start in the past
+    NO_TOSSABLE_POINT = 201  # the path within the horizon never reaches the threshold
+    TARGET_STATIONARY = 202  # speed below ``stationary_speed``: no path to search, no timing
+    MOVING_AWAY = 203  # receding from the robot with no tossable point ahead
+    INVALID_INPUT = 204  # non-finite input, or an empty / negative time window or speed
+    TOO_LATE = 205  # (state_to_go) the robot would have had to start in the past
 
 
 class Intercept(NamedTuple):
@@ -215,7 +226,7 @@ def select_intercept(workspace, target_position, target_velocity, *, horizon=DEF
 
     Args:
       workspace: object with ``.likelihood(x (..., 3)) -> (...)`` and ``.threshold`` (e.g.
-        ``jaxtoss.workspace.TossableWorkspace``).
+        ``jaxtoss.planning.workspace.TossableWorkspace``).
       target_position: (3,) current target position estimate (m).
       target_velocity: (3,) current target velocity estimate (m/s).
       horizon: () latest intercept time searched (s).
@@ -374,7 +385,7 @@ def state_to_go(intercept: Intercept, flight_time, *, robot_path_length, robot_a
         ``direction`` the target's direction of motion, its ``distance`` the path length from
         the target's current position).
       flight_time: () free-flight time ``dt_ff`` from release to ``x_I^*`` (s), e.g.
-        ``jaxtoss.projectile.landing(release.position, release.velocity, eta, x_I[2]).time``.
+        ``jaxtoss.flight.projectile.landing(release.position, release.velocity, eta, x_I[2]).time``.
       robot_path_length: () robot path length ``L_r`` from its start to the release (m), Eq. 35
         (``linear_ds_motion(...).path_length``).
       robot_average_speed: () robot average speed ``v_bar^r`` on that path (m/s), > 0 unless
