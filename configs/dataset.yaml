@@ -1,19 +1,22 @@
-# Training set of the inverse throwing map (Sec. 4.1.2, R1 of paper-results.md):
-# n_positions relative landing points x eta.count values of eta, minimum-speed solutions.
+# Training set of the inverse throwing map (Sec. 4.1.2, R1 of paper-results.md): n_positions
+# relative landing points x eta.count values of eta, minimum-speed solutions, written in the
+# format of jaxtoss.flight.dataset. The defaults of the solver and of the sampled domain live in
+# the code (jaxtoss.flight.shooting.ShootingConfig, jaxtoss.flight.dataset.Domain) and reach
+# Hydra as structured configs (jaxtoss.config); this file holds only the app's own choices.
 # python experiments/make_shooting_dataset.py [key=value ...]
+#   e.g. n_positions=20000 eta.count=5 domain.reach=[0.1,2.0] shooting.max_speed=12
 defaults:
-  - shooting: default
+  - shooting: default       # ShootingConfig: max_speed, max_iterations, landing_tol, step, max_time
+  - domain: default         # Domain: reach, cone_half_angle, eta_range, radial
   - _self_
 
 n_positions: 100000
-reach: [0.05, 2.5]          # m, throwing reach (distance from the release point)
-cone_half_angle: 1.3089969  # rad (5 pi / 12) around +x
-radial_sampling: uniform    # "uniform" in reach, or "volume" (uniform in the sector's volume)
-eta: {low: 0.0, high: 0.3, count: 20}
-seed: 0
-chunk_size: 65536           # points per jitted solve
+eta:
+  count: 20                 # values of eta, evenly spaced over domain.eta_range (ends included)
+seed: 0                     # of the sampled positions (a JAX PRNG key)
+chunk_size: null            # points per jitted solve; null: jaxtoss.flight.dataset.CHUNK_SIZE
 x64: false
-out_dir: data/shooting      # per-eta chunk files (resumable) and the merged dataset.npz
+out_dir: data/shooting      # per-eta part files (resumable) and the merged dataset.npz
 
 hydra:
   run:

@@ -7,7 +7,8 @@ Compares, at the same batch sizes,
   * MuJoCo C (``mj_kinematics`` + ``mj_comPos`` + ``mj_jac`` for both tool sites of the scene,
     float64) in a Python loop, one thread - skipped when mujoco is missing.
 
-Reports compile time apart from run time; run times are medians over repeats. Usage:
+Reports compile time apart from run time (``_common.timed``: the first call, then the median
+of the repeats, each waited for). Usage:
 
     python experiments/bench_kinematics.py                    # CPU
     python experiments/bench_kinematics.py --sizes 1e3 1e4 1e5 1e6 1e7   # e.g. on a GPU
@@ -20,32 +21,31 @@ from __future__ import annotations
 
 import argparse
 import platform
-import statistics
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _common import device_name, timed
+
+LARGE_BATCH = 10**5
+"""Batches above this size get fewer timed repeats (each takes long)."""
+
+SMALL_TORCH_BATCH = 10**4
+"""pytorch-kinematics batches above this size are timed once."""
+
+Q_RANGE = 1.0
+"""Joint angles are drawn uniformly in [-Q_RANGE, Q_RANGE] rad."""
 
 
 def robot_and_limits():
-    from jaxtoss.robot import DualArm, make_arm
+    from jaxtoss.robot import DEFAULT_BASE_POSITIONS, DEFAULT_LEFT, DEFAULT_RIGHT, DualArm, make_arm
 
     try:
         robot = DualArm.default()
     except ImportError:  # no mujoco: the same arms from the built-in tables
-        base = ((0.0, 0.51, 0.0), (0.0, -0.51, 0.0))
-        robot = DualArm(tuple(make_arm(m, base_position=b) for m, b in zip(("iiwa7", "iiwa14"), base)))
+        robot = DualArm(tuple(make_arm(m, base_position=b) for m, b in zip(
+            (DEFAULT_LEFT, DEFAULT_RIGHT), DEFAULT_BASE_POSITIONS, strict=True)))
     return robot
-
-
-def timed(fn, repeats):
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
 
 
 def jax_columns(robot, sizes, latency_calls):
@@ -58,27 +58,19 @@ def jax_columns(robot, sizes, latency_calls):
         )
 
     rng = np.random.default_rng(0)
-    q1 = jax.device_put(jnp.asarray(rng.uniform(-1, 1, 14), jnp.float32))
+    q1 = jax.device_put(jnp.asarray(rng.uniform(-Q_RANGE, Q_RANGE, 14), jnp.float32))
     out = {}
     for name, fn in (("structured", lambda q: dual_tool_kinematics(robot, q)), ("packed", packed)):
-        f = jax.jit(fn)
-        t = time.perf_counter()
-        jax.block_until_ready(f(q1))
-        out[f"compile_{name}"] = time.perf_counter() - t
-        for _ in range(100):
-            jax.block_until_ready(f(q1))
-        out[f"latency_{name}"] = timed(lambda: jax.block_until_ready(f(q1)), latency_calls)
+        out[f"compile_{name}"], out[f"latency_{name}"] = timed(jax.jit(fn), q1,
+                                                               repeats=latency_calls)
     batched = jax.jit(jax.vmap(packed))
     out["batched"] = {}
     for n in sizes:
         try:
-            q = jax.device_put(jnp.asarray(rng.uniform(-1, 1, (n, 14)), jnp.float32))
-            t = time.perf_counter()
-            jax.block_until_ready(batched(q))
-            compile_s = time.perf_counter() - t
-            run = timed(lambda: jax.block_until_ready(batched(q)), 5 if n <= 10**5 else 3)
+            q = jax.device_put(jnp.asarray(rng.uniform(-Q_RANGE, Q_RANGE, (n, 14)), jnp.float32))
+            compile_s, run = timed(batched, q, repeats=5 if n <= LARGE_BATCH else 3)
             out["batched"][n] = (n / run, compile_s)
-        except Exception as err:  # out of memory on a small device
+        except (RuntimeError, MemoryError) as err:  # out of memory on a small device
             print(f"jaxtoss batch {n}: skipped ({type(err).__name__})")
     return out
 
@@ -99,20 +91,20 @@ def pk_columns(sizes, latency_calls, max_size):
     rng = np.random.default_rng(0)
 
     def run(th):
-        return [c.jacobian(th[:, 7 * i : 7 * i + 7], ret_eef_pose=True) for i, c in enumerate(chains)]
+        return [c.jacobian(th[:, 7 * i : 7 * i + 7], ret_eef_pose=True)
+                for i, c in enumerate(chains)]
 
     out = {}
-    th1 = torch.tensor(rng.uniform(-1, 1, (1, 14)), dtype=torch.float32)
+    th1 = torch.tensor(rng.uniform(-Q_RANGE, Q_RANGE, (1, 14)), dtype=torch.float32)
     with torch.no_grad():
-        for _ in range(20):
-            run(th1)
-        out["latency"] = timed(lambda: run(th1), max(50, latency_calls // 20))
+        _, out["latency"] = timed(run, th1, repeats=max(50, latency_calls // 20))
         out["batched"] = {}
         for n in sizes:
             if n > max_size:
                 continue
-            th = torch.tensor(rng.uniform(-1, 1, (n, 14)), dtype=torch.float32)
-            out["batched"][n] = n / timed(lambda: run(th), 3 if n <= 10**4 else 1)
+            th = torch.tensor(rng.uniform(-Q_RANGE, Q_RANGE, (n, 14)), dtype=torch.float32)
+            _, t = timed(run, th, repeats=3 if n <= SMALL_TORCH_BATCH else 1)
+            out["batched"][n] = n / t
     return out
 
 
@@ -137,14 +129,18 @@ def mujoco_columns(sizes, latency_calls, max_size):
         for s, b in zip(sites, bodies):
             mujoco.mj_jac(m, d, jacp, jacr, d.site_xpos[s], b)
 
+    def loop(qs):
+        for q in qs:
+            one(q)
+
     rng = np.random.default_rng(0)
-    q1 = rng.uniform(-1, 1, 14)
-    out = {"latency": timed(lambda: one(q1), latency_calls), "batched": {}}
+    q1 = rng.uniform(-Q_RANGE, Q_RANGE, 14)
+    out = {"latency": timed(one, q1, repeats=latency_calls)[1], "batched": {}}
     for n in sizes:
         if n > max_size:
             continue
-        qs = rng.uniform(-1, 1, (n, 14))
-        out["batched"][n] = n / timed(lambda: [one(q) for q in qs], 1)
+        qs = rng.uniform(-Q_RANGE, Q_RANGE, (n, 14))
+        out["batched"][n] = n / timed(loop, qs, repeats=1)[1]
     return out
 
 
@@ -154,17 +150,18 @@ def main():
     parser.add_argument("--latency-calls", type=int, default=20000)
     parser.add_argument("--mujoco-max", type=float, default=1e6, help="largest MuJoCo batch")
     parser.add_argument("--pk-max", type=float, default=1e5,
-                        help="largest pytorch-kinematics batch (about 6e3 per second on 2 cores)")
+                        help="largest pytorch-kinematics batch (it is slow: docs/robot.md)")
     parser.add_argument("--skip", nargs="*", default=[], choices=["torch", "mujoco"])
     args = parser.parse_args()
     sizes = [int(s) for s in args.sizes]
 
     robot = robot_and_limits()
-    print(f"jax {jax.__version__}, device {jax.devices()[0].device_kind} "
-          f"({jax.default_backend()}), {platform.processor() or platform.machine()}")
+    print(f"jax {jax.__version__}, device {device_name()}, "
+          f"{platform.processor() or platform.machine()}")
     jx = jax_columns(robot, sizes, args.latency_calls)
     tk = None if "torch" in args.skip else pk_columns(sizes, args.latency_calls, args.pk_max)
-    mj = None if "mujoco" in args.skip else mujoco_columns(sizes, args.latency_calls, args.mujoco_max)
+    mj = (None if "mujoco" in args.skip
+          else mujoco_columns(sizes, args.latency_calls, args.mujoco_max))
 
     us = 1e6
     print("\nSingle call (batch 1), median latency in microseconds")

@@ -2,10 +2,11 @@
 
 Both run EM from the *same* initial parameters (our k-means++ + Lloyd initialisation, passed
 to scikit-learn as ``weights_init``, ``means_init`` and ``precisions_init``), with the same K,
-data, dtype, ``tol``, ``reg_covar`` and ``max_iter``; both stop on the change of the mean
-log-likelihood per sample. We report the first call (compile + run) and a second call (run)
-apart, iterations, and the
-mean log-likelihood on the training and held-out sets; then the time of a BIC sweep
+data, dtype, ``tol``, ``reg_covar`` and iteration budget (``EMConfig.max_iterations``,
+scikit-learn's ``max_iter``); both stop on the change of the mean log-likelihood per sample.
+The EM options default to ``jaxtoss.learning.mixture.EMConfig``'s. We report the first call
+(compile + run) and a second call (run) apart, iterations, and the mean log-likelihood on the
+training and held-out sets; then the time of a BIC sweep
 (``select_bic``) over a list of K, first call (with compilation) and second call.
 
 Data: ``--data file.npz`` (``--key`` names the (N, D) array; by default the only array in
@@ -21,30 +22,52 @@ the file), else a synthetic mixture of ``--true-k`` random Gaussians of size ``-
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _common import device_name, use_x64
+
+from jaxtoss.learning.mixture import EMConfig
+
+SYNTHETIC_N_ACCELERATOR = 1_300_000
+"""Synthetic points on a GPU: the size of the real throwing-map training set."""
+SYNTHETIC_N_CPU = 200_000
+"""Synthetic points on a CPU."""
+SYNTHETIC_SPREAD = 3.0
+"""Synthetic component means are uniform in [-spread, spread] per dimension."""
+SYNTHETIC_SCALES = (0.05, 0.5)
+"""Range of the synthetic components' scales."""
+SYNTHETIC_JITTER = 1e-3
+"""Added to the synthetic covariances' diagonals (well conditioned)."""
+SYNTHETIC_CONCENTRATION = 3.0
+"""Dirichlet concentration of the synthetic weights."""
+GMR_LATENCY_CALLS = 1000
+"""Calls per GMR latency round (best of ``GMR_LATENCY_ROUNDS``)."""
+GMR_LATENCY_ROUNDS = 5
 
 
 def _parse():
+    em = EMConfig()
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--data", help="dataset .npz (else synthetic)")
     p.add_argument("--key", help="array name in --data (default: the only one)")
-    p.add_argument("--n", type=int, help="synthetic points (default 1.3e6 GPU, 2e5 CPU)")
+    p.add_argument("--n", type=int, help=f"synthetic points (default {SYNTHETIC_N_ACCELERATOR:.1e} "
+                   f"on a GPU, {SYNTHETIC_N_CPU:.0e} on a CPU)")
     p.add_argument("--dim", type=int, default=7, help="synthetic dimension")
     p.add_argument("--true-k", type=int, default=40, help="synthetic mixture components")
     p.add_argument("--heldout", type=float, default=0.1, help="held-out fraction")
     p.add_argument("--k", type=int, default=50, help="K of the EM comparison")
-    p.add_argument("--tol", type=float, default=1e-3)
-    p.add_argument("--reg-covar", type=float, default=1e-6)
-    p.add_argument("--max-iter", type=int, default=200)
-    p.add_argument("--kmeans-iter", type=int, default=10)
-    p.add_argument("--chunk-size", type=int, default=65536)
+    p.add_argument("--tol", type=float, default=em.tol)
+    p.add_argument("--reg-covar", type=float, default=em.reg_covar)
+    p.add_argument("--max-iterations", type=int, default=em.max_iterations)
+    p.add_argument("--kmeans-iterations", type=int, default=em.kmeans_iterations)
+    p.add_argument("--chunk-size", type=int, default=em.chunk_size)
     p.add_argument("--bic", default="20,30,40", help="BIC candidates, comma separated ('' skips)")
-    p.add_argument("--bic-max-iter", type=int, default=100)
+    p.add_argument("--bic-max-iterations", type=int, default=100)
     p.add_argument("--gmr-batch", type=int, default=1_000_000, help="GMR batch (0 skips)")
     p.add_argument("--x64", action="store_true", help="float64 (default float32)")
     p.add_argument("--no-sklearn", action="store_true", help="skip scikit-learn")
@@ -61,14 +84,14 @@ def _load(args, dtype):
                 raise SystemExit(f"{args.data}: pass --key, one of {f.files}")
             x = np.asarray(f[key], dtype)
         return x, f"{args.data}[{key}]"
-    gpu = jax.default_backend() == "gpu"
-    n = args.n or (1_300_000 if gpu else 200_000)
+    accelerator = jax.default_backend() != "cpu"
+    n = args.n or (SYNTHETIC_N_ACCELERATOR if accelerator else SYNTHETIC_N_CPU)
     rng = np.random.default_rng(args.seed)
     k, d = args.true_k, args.dim
-    means = rng.uniform(-3, 3, size=(k, d))
-    a = rng.normal(size=(k, d, d)) * rng.uniform(0.05, 0.5, size=(k, 1, 1))
-    chol = np.linalg.cholesky(a @ np.swapaxes(a, -1, -2) + 1e-3 * np.eye(d))
-    comp = rng.choice(k, size=n, p=rng.dirichlet(np.ones(k) * 3))
+    means = rng.uniform(-SYNTHETIC_SPREAD, SYNTHETIC_SPREAD, size=(k, d))
+    a = rng.normal(size=(k, d, d)) * rng.uniform(*SYNTHETIC_SCALES, size=(k, 1, 1))
+    chol = np.linalg.cholesky(a @ np.swapaxes(a, -1, -2) + SYNTHETIC_JITTER * np.eye(d))
+    comp = rng.choice(k, size=n, p=rng.dirichlet(np.ones(k) * SYNTHETIC_CONCENTRATION))
     x = means[comp] + np.einsum("nij,nj->ni", chol[comp], rng.normal(size=(n, d)))
     return x.astype(dtype), f"synthetic {k}-component mixture"
 
@@ -82,12 +105,12 @@ def _bench_gmr(mx, gmm, args):
     x1 = gmm.means[0, :d_in]
     _, t_first = _timed(lambda: f(model, x1))
     best = np.inf
-    for _ in range(5):
+    for _ in range(GMR_LATENCY_ROUNDS):
         t = time.perf_counter()
-        for _ in range(1000):
+        for _ in range(GMR_LATENCY_CALLS):
             out = f(model, x1)
         jax.block_until_ready(out)
-        best = min(best, (time.perf_counter() - t) / 1000)
+        best = min(best, (time.perf_counter() - t) / GMR_LATENCY_CALLS)
     xb = jax.random.normal(jax.random.key(1), (args.gmr_batch, d_in), gmm.means.dtype)
     xb = xb + gmm.means[0, :d_in]
     _timed(lambda: f(model, xb))
@@ -104,8 +127,7 @@ def _timed(fn):
 
 def main():
     args = _parse()
-    if args.x64:
-        jax.config.update("jax_enable_x64", True)
+    use_x64(args.x64)
     from jaxtoss.learning import mixture as mx
 
     dtype = np.float64 if args.x64 else np.float32
@@ -113,19 +135,17 @@ def main():
     perm = np.random.default_rng(args.seed + 1).permutation(len(x))
     n_test = int(len(x) * args.heldout)
     test, train = x[perm[:n_test]], x[perm[n_test:]]
-    dev = jax.devices()[0]
-    print(f"device: {dev.device_kind} ({jax.default_backend()}), dtype {np.dtype(dtype).name}")
+    print(f"device: {device_name()}, dtype {np.dtype(dtype).name}")
     print(f"data: {source}, train {train.shape}, held-out {test.shape}, K = {args.k}")
 
-    em = dict(tol=args.tol, reg_covar=args.reg_covar, max_iter=args.max_iter)
+    em = mx.EMConfig(max_iterations=args.max_iterations, tol=args.tol, reg_covar=args.reg_covar,
+                     kmeans_iterations=args.kmeans_iterations, chunk_size=args.chunk_size)
     key = jax.random.key(args.seed)
     train_j, test_j = jnp.asarray(train), jnp.asarray(test)
-    init_kw = dict(kmeans_iter=args.kmeans_iter, reg_covar=args.reg_covar)
-    init, t_init1 = _timed(lambda: mx.initialize(train_j, args.k, key, **init_kw))
-    init, t_init2 = _timed(lambda: mx.initialize(train_j, args.k, key, **init_kw))
-    kw = dict(em, chunk_size=args.chunk_size)
-    (gmm, info), t_em1 = _timed(lambda: mx.fit_from(train_j, init, **kw))
-    (gmm, info), t_em2 = _timed(lambda: mx.fit_from(train_j, init, **kw))
+    init, t_init1 = _timed(lambda: mx.initialize(train_j, args.k, key, config=em))
+    init, t_init2 = _timed(lambda: mx.initialize(train_j, args.k, key, config=em))
+    (gmm, info), t_em1 = _timed(lambda: mx.fit_from(train_j, init, config=em))
+    (gmm, info), t_em2 = _timed(lambda: mx.fit_from(train_j, init, config=em))
     ours = dict(
         first_s=t_em1,
         run_s=t_em2,
@@ -153,7 +173,9 @@ def main():
             means_init=m0,
             precisions_init=p0,
             random_state=args.seed,
-            **em,
+            tol=em.tol,
+            reg_covar=em.reg_covar,
+            max_iter=em.max_iterations,
         )
         t = time.perf_counter()
         model.fit(train)
@@ -168,17 +190,17 @@ def main():
         rows.append(("sklearn GaussianMixture (same init)", t_sk, t_sk, sk["n_iter"],
                      sk["ll_train"], sk["ll_test"]))  # fmt: skip
 
-    (_, fit_info), t_fit1 = _timed(lambda: mx.fit(train_j, args.k, key, **kw))
-    (_, fit_info), t_fit2 = _timed(lambda: mx.fit(train_j, args.k, key, **kw))
+    (_, fit_info), t_fit1 = _timed(lambda: mx.fit(train_j, args.k, key, config=em))
+    (_, fit_info), t_fit2 = _timed(lambda: mx.fit(train_j, args.k, key, config=em))
     rows.append(("jaxtoss fit (init + EM)", t_fit1, t_fit2, int(fit_info.n_iter),
                  float(fit_info.log_likelihood), ""))  # fmt: skip
 
     bic = None
     cands = [int(k) for k in args.bic.split(",") if k.strip()]
     if cands:
-        bkw = dict(kw, max_iter=args.bic_max_iter)
-        (_, res), t_b1 = _timed(lambda: mx.select_bic(train_j, cands, key, **bkw))
-        (_, res), t_b2 = _timed(lambda: mx.select_bic(train_j, cands, key, **bkw))
+        bic_em = dataclasses.replace(em, max_iterations=args.bic_max_iterations)
+        (_, res), t_b1 = _timed(lambda: mx.select_bic(train_j, cands, key, config=bic_em))
+        (_, res), t_b2 = _timed(lambda: mx.select_bic(train_j, cands, key, config=bic_em))
         bic = dict(candidates=cands, bic=res.bic.tolist(), best=cands[res.best_index],
                    first_s=t_b1, second_s=t_b2)  # fmt: skip
         rows.append((f"jaxtoss select_bic K in {cands}", t_b1, t_b2, "", "", ""))
@@ -187,26 +209,30 @@ def main():
     if gmr:
         rows.append((f"GMR single query, D_in={gmr['d_in']} (us)", gmr["first_s"],
                      gmr["single_us"], "", "", ""))  # fmt: skip
-        rows.append((f"GMR batch {args.gmr_batch} (queries/s)", float("nan"), gmr["per_s"], "", "", ""))
+        rows.append((f"GMR batch {args.gmr_batch} (queries/s)", float("nan"), gmr["per_s"], "", "",
+                     ""))
 
     print()
-    print("first s: first call (compile + run); run: a second call (best of 5 for GMR)")
+    print(f"first s: first call (compile + run); run: a second call (best of "
+          f"{GMR_LATENCY_ROUNDS} for GMR)")
     print(f"{'what':42s} {'first s':>10s} {'run':>9s} {'iters':>6s} "
           f"{'ll/pt train':>12s} {'ll/pt test':>11s}")  # fmt: skip
     for name, comp, run, it, lltr, llte in rows:
         fmt = lambda v: f"{v:.5f}" if isinstance(v, float) else str(v)  # noqa: E731
         print(f"{name:42s} {comp:10.2f} {run:9.4g} {it!s:>6s} {fmt(lltr):>12s} {fmt(llte):>11s}")
     if sk:
-        print(f"\nEM speed-up vs sklearn (run time, same process): {sk['run_s'] / ours['run_s']:.1f}x; "
-              f"per iteration {sk['run_s'] / sk['n_iter'] / (ours['run_s'] / ours['n_iter']):.1f}x; "
-              f"held-out ll difference (ours - sklearn): {ours['ll_test'] - sk['ll_test']:+.2e}")  # fmt: skip
+        per_iteration = sk["run_s"] / sk["n_iter"] / (ours["run_s"] / ours["n_iter"])
+        print(f"\nEM speed-up vs sklearn (run time, same process): "
+              f"{sk['run_s'] / ours['run_s']:.1f}x; per iteration {per_iteration:.1f}x; "
+              f"held-out ll difference (ours - sklearn): {ours['ll_test'] - sk['ll_test']:+.2e}")
     if bic:
         print(f"BIC: best K = {bic['best']}; " + ", ".join(
             f"K={k}: {b:.6g}" for k, b in zip(cands, bic["bic"], strict=True)))  # fmt: skip
     if args.json:
         with open(args.json, "w") as f:
-            json.dump(dict(device=dev.device_kind, source=source, n_train=len(train),
-                           k=args.k, ours=ours, sklearn=sk, bic=bic, gmr=gmr), f, indent=2)  # fmt: skip
+            json.dump({"device": device_name(), "source": source, "n_train": len(train),
+                       "k": args.k, "ours": ours, "sklearn": sk, "bic": bic, "gmr": gmr}, f,
+                      indent=2)
 
 
 if __name__ == "__main__":

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import json
 import os
 import platform
@@ -42,21 +43,27 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from _timing import timed
+from _common import device_name, timed
 from jax import lax
 
-from jaxtoss.flight import shooting
-
-from jaxtoss.learning import mixture
-
-from jaxtoss.planning import release, workspace
 from jaxtoss._precision import dot_precisions, precision_override
-from jaxtoss.robot import DualArm, dual_grasp_kinematics
+from jaxtoss.flight import shooting
+from jaxtoss.learning import mixture
 from jaxtoss.learning.throwing_map import ThrowingMap
+from jaxtoss.planning import release, workspace
+from jaxtoss.robot import DualArm, dual_grasp_kinematics
 
-ETA = 0.0224  # the paper's box
+ETA = workspace.BOX_ETA  # the paper's box
 HIGHEST = (lax.Precision.HIGHEST, lax.Precision.HIGHEST)
 CASES = ("release", "map", "kinematics", "em", "workspace", "shooting")
+EM_TOL = 1e-3
+"""EM stopping tolerance of the EM case (the library's default)."""
+
+SHOOT_REACH, SHOOT_HALF_ANGLE, SHOOT_ETA_MAX = (0.05, 2.5), 5 * np.pi / 12, 0.3
+"""Domain of the shooting case: the throwing map's training domain (reach, cone, eta)."""
+
+WIDE_REGION = ((0.6, 1.2), (-0.6, 0.6), 0.25)
+"""x range, y range and z of the release targets (bench_release.py's wide conveyor region)."""
 
 
 def _parse():
@@ -71,16 +78,18 @@ def _parse():
     p.add_argument("--n-em", type=int, help="EM points (default 2e5; small 2000)")
     p.add_argument("--em-dim", type=int, default=None, help="EM dimension (7; small 3)")
     p.add_argument("--em-k", type=int, default=None, help="EM components (40; small 4)")
-    p.add_argument("--em-iter", type=int, default=None, help="EM max_iter (100; small 20)")
+    p.add_argument("--em-iter", type=int, default=None,
+                   help="EM max_iterations (100; small 20)")
     p.add_argument("--n-ws", type=int, help="workspace queries (default 1e6; small 1e3)")
     p.add_argument("--n-shoot", type=int, help="shooting targets (default 1e5; small 64)")
     p.add_argument("--repeats", type=int, help="timed calls per row (default 5; small 3)")
     p.add_argument("--json", help="also write the results here")
     args = p.parse_args()
     small = args.small
-    defaults = dict(n_release=(8, 10_000), n_map=(1_000, 10**6), n_kin=(1_000, 10**6),
-                    n_em=(2_000, 200_000), em_dim=(3, 7), em_k=(4, 40), em_iter=(20, 100),
-                    n_ws=(1_000, 10**6), n_shoot=(64, 100_000), repeats=(3, 5))
+    defaults = {"n_release": (8, 10_000), "n_map": (1_000, 10**6), "n_kin": (1_000, 10**6),
+                "n_em": (2_000, 200_000), "em_dim": (3, 7), "em_k": (4, 40),
+                "em_iter": (20, 100), "n_ws": (1_000, 10**6), "n_shoot": (64, 100_000),
+                "repeats": (3, 5)}
     for name, (s, big) in defaults.items():
         if getattr(args, name) is None:
             setattr(args, name, s if small else big)
@@ -147,7 +156,8 @@ def _tree_max_abs(x, y):
 
 def _wide_points(n, seed=2):
     rng = np.random.default_rng(seed)
-    return np.stack([rng.uniform(0.6, 1.2, n), rng.uniform(-0.6, 0.6, n), np.full(n, 0.25)],
+    (x0, x1), (y0, y1), z = WIDE_REGION
+    return np.stack([rng.uniform(x0, x1, n), rng.uniform(y0, y1, n), np.full(n, z)],
                     -1).astype(np.float32)
 
 
@@ -169,18 +179,18 @@ def case_release(args, q0):
         both = np.asarray(out.feasible) & np.asarray(ref.feasible)
         return _max_abs(out.velocity, ref.velocity, both)
 
-    return dict(size=len(pts), fn=fn, args=(pts,), notes=notes, diff=diff,
-                what="release velocity, both feasible")
+    return {"size": len(pts), "fn": fn, "args": (pts,), "notes": notes, "diff": diff,
+                "what": "release velocity, both feasible"}
 
 
 def case_map(args, _q0):
     tm = ThrowingMap.default().astype(jnp.float32)
     rng = np.random.default_rng(1)
-    x = shooting.sample_sector(args.n_map, tm.reach_range, tm.cone_half_angle, seed=rng)
+    x = shooting.sample_sector(jax.random.key(1), args.n_map, tm.reach_range, tm.cone_half_angle)
     e = rng.uniform(*tm.eta_range, args.n_map)
     x, e = jnp.asarray(x, jnp.float32), jnp.asarray(e, jnp.float32)
     fn = jax.jit(lambda x, e: tm.predict_and_jacobian(x, e))
-    return dict(size=args.n_map, fn=fn, args=(x, e), what="velocity and Jacobian")
+    return {"size": args.n_map, "fn": fn, "args": (x, e), "what": "velocity and Jacobian"}
 
 
 def case_kinematics(args, _q0):
@@ -188,8 +198,8 @@ def case_kinematics(args, _q0):
     rng = np.random.default_rng(3)
     q = rng.uniform(robot.q_min, robot.q_max, (args.n_kin, 14)).astype(np.float32)
     fn = jax.jit(jax.vmap(lambda q: dual_grasp_kinematics(robot, q)))
-    return dict(size=args.n_kin, fn=fn, args=(jnp.asarray(q),),
-                what="poses, J_e, G_o, J_o, J_c")
+    return {"size": args.n_kin, "fn": fn, "args": (jnp.asarray(q),),
+                "what": "poses, J_e, G_o, J_o, J_c"}
 
 
 def case_em(args, _q0):
@@ -202,15 +212,13 @@ def case_em(args, _q0):
     x = jnp.asarray(means[comp] + np.einsum("nij,nj->ni", chol[comp], rng.normal(size=(n, d))),
                     jnp.float32)
     key = jax.random.key(0)
-    kw = dict(max_iter=args.em_iter, tol=1e-3, n_init=1)
+    em = mixture.EMConfig(max_iterations=args.em_iter, tol=EM_TOL, n_init=1)
 
     def fn(x):
-        return mixture.fit(x, args.em_k, key, **kw)
+        return mixture.fit(x, args.em_k, key, config=em)
 
     def trace(x):  # the jitted fit without the eager checks (they read values)
-        return mixture._fit_jit(x, None, key, kw["tol"], mixture.REG_COVAR, args.em_k,
-                                kw["max_iter"], kw["n_init"], mixture.KMEANS_ITER,
-                                mixture.CHUNK_SIZE)
+        return mixture._fit_jit(x, None, key, args.em_k, em)
 
     def notes(out, ref):
         info = out[1]
@@ -219,22 +227,22 @@ def case_em(args, _q0):
             text += f", d(ll) {float(info.log_likelihood) - float(ref[1].log_likelihood):.2e}"
         return text
 
-    return dict(size=n, fn=fn, args=(x,), trace=(trace, (x,)), notes=notes,
-                diff=lambda out, ref: _tree_max_abs(out[0], ref[0]),
-                what="weights, means, covariances")
+    return {"size": n, "fn": fn, "args": (x,), "trace": (trace, (x,)), "notes": notes,
+                "diff": lambda out, ref: _tree_max_abs(out[0], ref[0]),
+                "what": "weights, means, covariances"}
 
 
 def case_workspace(args, _q0):
     ws = workspace.TossableWorkspace.default().astype(jnp.float32)
-    x = jnp.asarray(workspace.sample_points(args.n_ws, seed=5), jnp.float32)
+    x = jnp.asarray(workspace.sample_points(args.n_ws, key=jax.random.key(5)), jnp.float32)
     fn = jax.jit(lambda x: ws.log_likelihood(x))
-    return dict(size=args.n_ws, fn=fn, args=(x,), what="log-likelihood")
+    return {"size": args.n_ws, "fn": fn, "args": (x,), "what": "log-likelihood"}
 
 
 def case_shooting(args, _q0):
     rng = np.random.default_rng(4)
-    x = shooting.sample_sector(args.n_shoot, (0.05, 2.5), 5 * np.pi / 12, seed=rng)
-    e = rng.uniform(0.0, 0.3, args.n_shoot)
+    x = shooting.sample_sector(jax.random.key(4), args.n_shoot, SHOOT_REACH, SHOOT_HALF_ANGLE)
+    e = rng.uniform(0.0, SHOOT_ETA_MAX, args.n_shoot)
     x, e = jnp.asarray(x, jnp.float32), jnp.asarray(e, jnp.float32)
 
     def fn(x, e):
@@ -247,15 +255,14 @@ def case_shooting(args, _q0):
         both = np.asarray(out.converged) & np.asarray(ref.converged)
         return _max_abs(out.velocity, ref.velocity, both)
 
-    trace = (lambda x, e: shooting._min_speed_flat(
-        x, e, max_speed=shooting.DEFAULT_MAX_SPEED, iterations=30, landing_tol=1e-4,
-        step=shooting.DEFAULT_STEP, max_time=shooting.DEFAULT_MAX_TIME), (x, e))
-    return dict(size=args.n_shoot, fn=fn, args=(x, e), trace=trace, notes=notes, diff=diff,
-                what="release velocity, both converged")
+    kernel = functools.partial(shooting._min_speed_kernel, config=shooting.ShootingConfig())
+    trace = (jax.vmap(kernel), (x, e))  # the kernel without the eager checks
+    return {"size": args.n_shoot, "fn": fn, "args": (x, e), "trace": trace, "notes": notes,
+            "diff": diff, "what": "release velocity, both converged"}
 
 
-BUILDERS = dict(release=case_release, map=case_map, kinematics=case_kinematics, em=case_em,
-                workspace=case_workspace, shooting=case_shooting)
+BUILDERS = {"release": case_release, "map": case_map, "kinematics": case_kinematics, "em": case_em,
+                "workspace": case_workspace, "shooting": case_shooting}
 
 
 # --------------------------------------------------------------------------------------------
@@ -263,8 +270,7 @@ BUILDERS = dict(release=case_release, map=case_map, kinematics=case_kinematics, 
 
 def main():
     args = _parse()
-    dev = jax.devices()[0]
-    info = {"device": dev.device_kind, "backend": jax.default_backend(), "jax": jax.__version__,
+    info = {"device": device_name(), "backend": jax.default_backend(), "jax": jax.__version__,
             "cpu": platform.processor() or platform.machine(), "dtype": "float32",
             "modes": args.modes, "date": time.strftime("%Y-%m-%d"),
             "XLA_FLAGS": os.environ.get("XLA_FLAGS", ""),
@@ -293,9 +299,9 @@ def main():
                 d = (c.get("diff") or _tree_max_abs)(out, ref) if ref is not None else 0.0
                 note = c["notes"](out, ref) if "notes" in c else ""
                 prod = "?" if counted is None else f"{counted[0]}/{counted[1]}"
-                row = dict(kernel=name, size=c["size"], mode=mode, products_highest=prod,
-                           first_s=first, median_s=med, per_s=c["size"] / med,
-                           max_abs_diff=d, compared=c["what"], notes=note)
+                row = {"kernel": name, "size": c["size"], "mode": mode, "products_highest": prod,
+                           "first_s": first, "median_s": med, "per_s": c["size"] / med,
+                           "max_abs_diff": d, "compared": c["what"], "notes": note}
                 results.append(row)
                 rows.append(row)
                 print(f"  {mode:>14s} {name:>10s}: {med * 1e3:10.3f} ms  (first {first:6.2f} s)"
@@ -306,7 +312,7 @@ def main():
                     codes, counts = np.unique(st, return_counts=True)
                     print("                 statuses: " + ", ".join(
                         f"{names.get(int(k), int(k))}={int(v)}" for k, v in zip(codes, counts)))
-    print(f"\n{dev.device_kind} ({jax.default_backend()}), jax {jax.__version__}, float32, "
+    print(f"\n{device_name()}, jax {jax.__version__}, float32, "
           f"reference mode {args.modes[0]!r}, {time.perf_counter() - t_start:.0f} s in all\n")
     print("| kernel | size | mode | products at HIGHEST | compile+first (s) | median (s) "
           "| per s | max abs diff | compared | notes |")

@@ -1,4 +1,4 @@
-"""Timing of jaxtoss.planning.qp: single jitted solve latency per backend, batched jax-backend throughput.
+"""Timing of jaxtoss.planning.qp: jitted single-solve latency per backend, batched throughput.
 
 QPs shaped like the release-state SQP's: n = 14 joint accelerations, m = 12 grasp rows of
 rank 6, box bounds. Compile time (first call) and run time (median of repeats) are reported
@@ -15,21 +15,30 @@ import importlib.util
 import jax
 import jax.numpy as jnp
 import numpy as np
-from _timing import timed
+from _common import device_name, timed, use_x64
+
+N, M, RANK = 14, 12, 6
+"""The release SQP's QP: 14 joint accelerations, 12 grasp rows J_c of rank 6."""
+
+BOX = 1.0
+"""Box bounds +-BOX on every variable; the feasible point is drawn inside half of it."""
+
+REGULARISATION = 1e-3
+"""Added to the Hessian's diagonal (the SQP's damping makes its P strictly convex)."""
 
 
-def make_qps(count, n=14, m=12, rank=6, seed=0):
+def make_qps(count, n=N, m=M, rank=RANK, seed=0):
     """A batch of feasible SQP-shaped QPs as numpy arrays (leading dim ``count``)."""
     from jaxtoss.planning import qp as Q
 
     rng = np.random.default_rng(seed)
     J = rng.standard_normal((count, 6, n))
-    P = 2 * np.einsum("bki,bkj->bij", J, J) + 1e-3 * np.eye(n)
+    P = 2 * np.einsum("bki,bkj->bij", J, J) + REGULARISATION * np.eye(n)
     q = -2 * np.einsum("bki,bk->bi", J, rng.standard_normal((count, 6)))
     A = rng.standard_normal((count, m, rank)) @ rng.standard_normal((count, rank, n))
-    x0 = rng.uniform(-0.5, 0.5, (count, n))
+    x0 = rng.uniform(-0.5 * BOX, 0.5 * BOX, (count, n))
     b = np.einsum("bij,bj->bi", A, x0)
-    lo, hi = -np.ones((count, n)), np.ones((count, n))
+    lo, hi = -BOX * np.ones((count, n)), BOX * np.ones((count, n))
     z = np.zeros((count, 0, n))
     e = np.zeros((count, 0))
     return Q.QP(P, q, A, b, lo, hi, z, e, e)
@@ -41,12 +50,11 @@ def main(argv=None):
     ap.add_argument("--batches", type=int, nargs="*", default=[1000, 10000, 100000])
     ap.add_argument("--repeats", type=int, default=200)
     args = ap.parse_args(argv)
-    if args.x64:
-        jax.config.update("jax_enable_x64", True)
+    use_x64(args.x64)
     from jaxtoss.planning import qp as Q
 
     dtype = jnp.float64 if args.x64 else jnp.float32
-    print(f"device: {jax.devices()[0].device_kind}, dtype: {jnp.dtype(dtype).name}")
+    print(f"device: {device_name()}, dtype: {jnp.dtype(dtype).name}")
     one = jax.tree.map(lambda a: jnp.asarray(a[0], dtype), make_qps(1))
     backends = ["jax"] + (["clarabel"] if importlib.util.find_spec("clarabel") else [])
     print("| backend | compile (s) | median single solve (us) | iterations | status |")

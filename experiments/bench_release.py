@@ -47,10 +47,17 @@ def conveyor_points(n, seed, x=(0.6, 0.95), y=(-0.4, 0.4), z=(0.0, 0.3)):
 
 
 def load_previous(rev: str):
-    """The ``jaxtoss/planning/release.py`` of git revision ``rev``, imported as a separate module."""
+    """The release module (``jaxtoss/planning/release.py``) of git revision ``rev``, imported
+    as a separate module."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    src = subprocess.run(["git", "-C", root, "show", f"{rev}:jaxtoss/planning/release.py"],
-                         check=True, capture_output=True, text=True).stdout
+    for where in ("jaxtoss/planning/release.py", "jaxtoss/release.py"):  # after / before the
+        got = subprocess.run(["git", "-C", root, "show", f"{rev}:{where}"],  # layout move
+                             capture_output=True, text=True)
+        if got.returncode == 0:
+            break
+    else:
+        raise SystemExit(f"--previous {rev}: no release module at that revision")
+    src = got.stdout
     path = os.path.join(tempfile.mkdtemp(), "release_previous.py")
     with open(path, "w") as f:
         f.write(src)

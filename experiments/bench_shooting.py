@@ -11,6 +11,9 @@ converged fraction, and the achieved fraction of the device's fp32 rate from an 
 
     python experiments/bench_shooting.py                 # CPU quick table
     python experiments/bench_shooting.py --full          # + the 2e6-solution set (GPU)
+
+The points are drawn from the dataset's domain (``jaxtoss.flight.dataset.Domain``); ``--full``
+takes its sizes from the dataset app's configuration (``configs/dataset.yaml``, composed).
 """
 
 from __future__ import annotations
@@ -24,20 +27,26 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _common import device_name, timed
+
+from jaxtoss.flight import projectile, shooting
+from jaxtoss.flight.dataset import Domain
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
-
-from _timing import timed  # noqa: E402
-from jaxtoss.flight import projectile, shooting
 
 # fp32 non-tensor-core peak (TFLOP/s) by device kind, from the vendors' datasheets.
 FP32_PEAK = {"H100": 67.0, "H200": 67.0}
 
+COST_ETA = 0.1
+"""eta of the RK4 step whose operations are counted (the count does not depend on it)."""
+
 
 def domain(n, seed):
-    rng = np.random.default_rng(seed)
-    x = shooting.sample_sector(n, (0.05, 2.5), 5 * np.pi / 12, seed=rng)
-    return x.astype(np.float32), rng.uniform(0, 0.3, n).astype(np.float32)
+    """(n, 3) float32 points of the dataset's domain and (n,) eta uniform in its range."""
+    d = Domain()
+    x = np.asarray(d.sample(jax.random.key(seed), n, dtype=np.float32))
+    eta = np.random.default_rng(seed).uniform(*d.eta_range, n).astype(np.float32)
+    return x, eta
 
 
 def flops_per_solution(mean_iterations, step=projectile.DEFAULT_STEP,
@@ -48,7 +57,7 @@ def flops_per_solution(mean_iterations, step=projectile.DEFAULT_STEP,
 
     def with_tangents(p):  # the second-order forward tangents the Newton iteration carries
         def f(p):
-            return projectile.rk4_step(s * p[0] + p[1], 0.1, 0.02)[0, 1]
+            return projectile.rk4_step(s * p[0] + p[1], COST_ETA, step)[0, 1]
 
         def slope(p):
             return jax.jvp(f, (p,), (jnp.array([0.0, 1.0]),))
@@ -62,7 +71,7 @@ def flops_per_solution(mean_iterations, step=projectile.DEFAULT_STEP,
 
     p = jnp.ones(2, jnp.float32)
     per_iter = n_steps * cost(with_tangents, p)
-    plain = n_steps * cost(lambda p: projectile.rk4_step(s * p[0] + p[1], 0.1, 0.02), p)
+    plain = n_steps * cost(lambda p: projectile.rk4_step(s * p[0] + p[1], COST_ETA, step), p)
     return (mean_iterations + 1) * per_iter + plain  # + 1: the derivatives of the last iterate
 
 
@@ -75,8 +84,8 @@ def main():
     args = ap.parse_args()
     import scipy_reference as ref
 
-    dev = jax.devices()[0]
-    print(f"device: {dev.device_kind} ({dev.platform}), jax {jax.__version__}")
+    dev = device_name()
+    print(f"device: {dev}, jax {jax.__version__}")
     rows = []
     x, eta = domain(args.batch, 0)
 
@@ -91,7 +100,7 @@ def main():
     rows.append(("jaxtoss min_speed_release, single", 1, c1, r1, 1.0 / r1))
     first, run = timed(one, x, eta, repeats=3)
     res = one(x, eta)
-    rows.append((f"jaxtoss min_speed_release, batch", args.batch, first, run, args.batch / run))
+    rows.append(("jaxtoss min_speed_release, batch", args.batch, first, run, args.batch / run))
     two = jax.jit(lambda x, e: shooting.two_stage_release(x, e))
     f2, r2 = timed(two, x, eta, repeats=1)
     base = two(x, eta)
@@ -102,19 +111,21 @@ def main():
     excess = np.asarray(base.speed)[ok2] / np.asarray(res.speed)[ok2] - 1
     print(f"\nNewton: converged {ok.mean():.5f}, iterations mean "
           f"{np.asarray(res.iterations).mean():.2f} max {np.asarray(res.iterations).max()}, "
-          f"max landing error {np.nanmax(res.landing_error):.2e} m")
+          f"max landing error (converged) {np.max(np.asarray(res.landing_error)[ok]):.2e} m")
     print(f"two-stage: converged {np.asarray(base.converged).mean():.4f}; excess speed over "
           f"the minimum: median {np.median(excess):.2e}, max {excess.max():.2e}")
 
     if args.full:
-        import yaml
+        from hydra import compose, initialize_config_module
 
-        root = pathlib.Path(__file__).resolve().parents[1]
-        cfg = yaml.safe_load((root / "configs/dataset.yaml").read_text())
-        pos = shooting.sample_sector(cfg["n_positions"], tuple(cfg["reach"]),
-                                     cfg["cone_half_angle"], radial=cfg["radial_sampling"],
-                                     seed=cfg["seed"])
-        etas = np.linspace(cfg["eta"]["low"], cfg["eta"]["high"], cfg["eta"]["count"])
+        from jaxtoss import config
+
+        config.register()
+        with initialize_config_module("jaxtoss.configs", version_base="1.3"):
+            cfg = compose("dataset")
+        dom = config.build(Domain, cfg.domain, where="domain")
+        pos = np.asarray(dom.sample(jax.random.key(cfg.seed), int(cfg.n_positions)))
+        etas = dom.etas(int(cfg.eta.count))
         xs = np.repeat(pos[None], len(etas), 0).reshape(-1, 3).astype(np.float32)
         es = np.repeat(etas, len(pos)).astype(np.float32)
         n = len(es)
@@ -132,9 +143,9 @@ def main():
         rows.append((f"full set {len(pos)} x {len(etas)}", n, None, t_full, n / t_full))
         flops = flops_per_solution(float(its.mean()))
         rate = flops * n / t_full / 1e12
-        peak = next((v for k, v in FP32_PEAK.items() if k in dev.device_kind), None)
+        peak = next((v for k, v in FP32_PEAK.items() if k in dev), None)
         print(f"\nfull set: {n} solutions in {t_full:.2f} s, converged {conv.mean():.5f}, "
-              f"landing error max {np.nanmax(errs):.2e} m (<= 1e-3 m: "
+              f"landing error max (converged) {np.max(errs[conv]):.2e} m (<= 1e-3 m: "
               f"{np.mean(errs[conv] <= 1e-3):.5f}), iterations mean {its.mean():.2f}")
         print(f"operations: {flops / 1e6:.2f} MFLOP per solution, {rate:.2f} TFLOP/s achieved"
               + (f" = {100 * rate / peak:.1f}% of the {peak} TFLOP/s fp32 peak" if peak else ""))

@@ -26,7 +26,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from _timing import timed
+from _common import device_name, timed, use_x64
 
 
 def _parse():
@@ -43,9 +43,8 @@ def _parse():
 def _points(tm, n, seed=0, dtype=np.float32):
     from jaxtoss.flight.shooting import sample_sector
 
-    rng = np.random.default_rng(seed)
-    x = sample_sector(n, tm.reach_range, tm.cone_half_angle, seed=rng)
-    return x.astype(dtype), rng.uniform(*tm.eta_range, n).astype(dtype)
+    x = sample_sector(jax.random.key(seed), n, tm.reach_range, tm.cone_half_angle, dtype=dtype)
+    return np.asarray(x), np.random.default_rng(seed).uniform(*tm.eta_range, n).astype(dtype)
 
 
 def _single(fn, args, calls, repeats):
@@ -62,6 +61,12 @@ def _single(fn, args, calls, repeats):
     return {"compile_s": compile_s, "median_us": statistics.median(rounds), "min_us": min(rounds)}
 
 
+LARGE_BATCH = 10**6
+"""Batches from this size on are timed ``LARGE_REPEATS`` times, smaller ones ``REPEATS``."""
+LARGE_REPEATS = 5
+REPEATS = 10
+
+
 def _batched(fn, args, n, repeats):
     compile_s, med = timed(fn, *args, repeats=repeats)
     return {"batch": n, "compile_s": compile_s, "median_s": med, "queries_per_s": n / med}
@@ -69,16 +74,14 @@ def _batched(fn, args, n, repeats):
 
 def main():
     args = _parse()
-    if args.x64:
-        jax.config.update("jax_enable_x64", True)
+    use_x64(args.x64)
     from jaxtoss.learning.throwing_map import ThrowingMap
 
     dtype = np.float64 if args.x64 else np.float32
     tm = ThrowingMap.load(args.model) if args.model else ThrowingMap.default()
     tm = tm.astype(dtype)
-    dev = jax.devices()[0]
     gpu = jax.default_backend() != "cpu"
-    info = {"device": dev.device_kind, "backend": jax.default_backend(), "jax": jax.__version__,
+    info = {"device": device_name(), "backend": jax.default_backend(), "jax": jax.__version__,
             "cpu": platform.processor() or platform.machine(), "dtype": np.dtype(dtype).name,
             "parameterisation": tm.parameterisation, "n_components": tm.n_components}
     print(json.dumps(info))
@@ -111,7 +114,7 @@ def main():
     for n in sizes:
         xb, eb = _points(tm, n, seed=1, dtype=dtype)
         xb, eb = jax.device_put(xb), jax.device_put(eb)
-        r = _batched(batched, (xb, eb), n, 5 if n >= 10**6 else 10)
+        r = _batched(batched, (xb, eb), n, LARGE_REPEATS if n >= LARGE_BATCH else REPEATS)
         results["batched"].append(r)
         print(f"  B = {n:>9,d}: {r['queries_per_s']:12.4g} /s   ({r['median_s'] * 1e3:8.3f} ms, "
               f"compile {r['compile_s']:.2f} s)")

@@ -1,16 +1,19 @@
 """Fig. 10-11 of the paper (Sec. 4.4): ten feasible release states of the dual arm.
 
 For each landing point of ``configs/release_figures.yaml`` (default: ten points on the tray
-surface of the conveyor, x 0.70-0.85 m, |y| <= 0.4 m, z 0.25 m) the release state is solved with
-``jaxtoss.planning.release.solve_release`` (Algorithm 1; backend ``clarabel`` by default, ``backend=jax``
-to switch). Writes into the Hydra run directory, with copies in ``docs/figures/``:
+surface of the conveyor, x 0.70-0.85 m, |y| <= 0.4 m, z 0.25 m) the release state of the
+``object`` (group ``object``, ``jaxtoss.OBJECTS``: its box is the grasp's, its eta the flight's)
+is solved with ``jaxtoss.planning.release.solve_release`` (Algorithm 1; the library's default
+backend unless ``backend=jax`` or ``backend=clarabel``). The robot is the structured config
+``robot`` (``jaxtoss.robot.RobotConfig``), the solver ``release`` (``ReleaseConfig``). Writes
+into the Hydra run directory, with copies in ``docs/figures/``:
 
 ``release_fig10.png`` (Fig. 10)
     The release configurations: both arms' link polylines (forward kinematics of
     ``jaxtoss.robot``: base, the seven joint frames, flange, pad), the object's release
     position (green), release velocity (red arrow), its free flight under drag
-    (``jaxtoss.flight.projectile.trajectory``, black) to the landing point (cyan) and the 0.05 m
-    tolerance circle (magenta); in 3-D, from above and from the side.
+    (``jaxtoss.flight.projectile.trajectory``, black) to the landing point (cyan) and the
+    solver's ``landing_tol`` circle (magenta); in 3-D, from above and from the side.
 ``release_fig11.png`` (Fig. 11)
     Release joint positions (top) and velocities (bottom) of the left and right arm against
     their limits (``DualArm.q_min``/``q_max``, red dashed; ``+-dq_max``, black dashed).
@@ -18,41 +21,63 @@ to switch). Writes into the Hydra run directory, with copies in ``docs/figures/`
 Prints a table: landing point, feasible, status, landing error (exact free-flight model),
 SQP iterations, release speed, the largest ``|dq_j| / dq_max_j`` and the solve time.
 
+The plotting functions return the figure; their artists carry ``gid`` names (``arm<k>_<i>``,
+``flight<k>``, ``tolerance<k>``, ``target<k>``, ``release<k>``, ``<field><k>_<i>``,
+``limit_<field>_<i>``) so that tests compare what is drawn with the library.
+
 Usage: ``python experiments/release_figures.py [backend=jax] [landing_points=[[...],...]]``.
 """
 
 from __future__ import annotations
 
+import inspect
 import pathlib
-import shutil
 import time
 
 import hydra
 import jax
 import numpy as np
+from _common import save_figure, toss_object, use_x64
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from jaxtoss import config as jaxtoss_config
 
+FLIGHT_SAMPLES = 60
+"""Points of each drawn flight."""
 
-def flight_path(position, velocity, eta, landing_height, n=60):
-    """(n, 3) object flight from the release to the landing plane (1 s if it never lands)."""
+UNLANDED_FLIGHT = 1.0
+"""Seconds of flight drawn for a release that never reaches the landing plane (s)."""
+
+ARROW_SECONDS = 0.25
+"""The release velocity is drawn as the displacement it makes in this time (s)."""
+
+CIRCLE_POINTS = 64
+"""Points of each drawn tolerance circle."""
+
+FIGURE_DPI = 110
+
+
+def flight_path(position, velocity, eta, landing_height, n=FLIGHT_SAMPLES):
+    """(n, 3) object flight from the release to the landing plane (``UNLANDED_FLIGHT``
+    seconds of it if it never lands)."""
     from jaxtoss.flight import projectile
 
     t_land = float(projectile.landing(position, velocity, eta, landing_height).time)
-    times = np.linspace(0.0, t_land if np.isfinite(t_land) else 1.0, n)
+    times = np.linspace(0.0, t_land if np.isfinite(t_land) else UNLANDED_FLIGHT, n)
     return np.asarray(projectile.trajectory(position, velocity, eta, times).position)
 
 
-def solve_points(points, eta, *, robot, backend, config):
+def solve_points(points, eta, *, robot, config, box_size, backend=None):
     """Solve every landing point; returns (states as numpy ``ReleaseState``s, times (s),
-    compile-and-first-call time (s))."""
+    compile-and-first-call time (s)). ``backend`` None: ``solve_release``'s default."""
     from jaxtoss.planning import release
 
+    kw = {} if backend is None else {"backend": backend}
+
     def solve(p):
-        return jax.block_until_ready(release.solve_release(p, eta, robot=robot, backend=backend,
-                                                           config=config))
+        return jax.block_until_ready(release.solve_release(p, eta, robot=robot, config=config,
+                                                           box_size=box_size, **kw))
 
     t0 = time.perf_counter()
     solve(points[0])
@@ -85,8 +110,8 @@ def rows_of(points, states, times, robot):
 
 def format_table(rows) -> str:
     """The printed Markdown table."""
-    lines = ["| # | landing point (m) | feasible | status | landing error (mm) | iterations "
-             "| speed (m/s) | max abs(dq)/dq_max | solve (ms) |",
+    lines = [("| # | landing point (m) | feasible | status | landing error (mm) | iterations "
+             "| speed (m/s) | max abs(dq)/dq_max | solve (ms) |"),
              "|---:|---|---|---|---:|---:|---:|---:|---:|"]
     for i, r in enumerate(rows):
         p = ", ".join(f"{v:.2f}" for v in r["landing_point"])
@@ -96,18 +121,36 @@ def format_table(rows) -> str:
     return "\n".join(lines)
 
 
-def _circle(center, radius, n=64):
+def _circle(center, radius, n=CIRCLE_POINTS):
     a = np.linspace(0.0, 2.0 * np.pi, n)
     return np.stack([center[0] + radius * np.cos(a), center[1] + radius * np.sin(a),
                      np.full(n, center[2])], -1)
 
 
-def plot_configurations(robot, states, targets, eta, path, *, tolerance_radius=0.05):
-    """Fig. 10: release configurations, release velocities and flights; 3-D, top, side."""
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_configurations(robot, states, targets, eta, *, tolerance_radius):
+    """Fig. 10: release configurations, release velocities and flights; 3-D, top, side.
+
+    Args:
+      robot: the ``DualArm``.
+      states: the ``ReleaseState``s (numpy).
+      targets: (N, 3) landing points.
+      eta: the object's drag parameter (1/m).
+      tolerance_radius: radius of the drawn circle about each target (m), the solver's
+        ``landing_tol``.
+
+    Returns:
+      The figure (three axes: 3-D, top view x-y, side view x-z).
+    """
+    plt = _pyplot()
 
     fig = plt.figure(figsize=(16, 5.5))
     ax3 = fig.add_subplot(1, 3, 1, projection="3d")
@@ -121,23 +164,25 @@ def plot_configurations(robot, states, targets, eta, path, *, tolerance_radius=0
                 for i, arm in enumerate(robot.arms)]
         fl = flight_path(s.position, s.velocity, eta, target[2])
         ring = _circle(target, tolerance_radius)
-        arrow = 0.25 * np.asarray(s.velocity)  # drawn as the displacement in 0.25 s
+        arrow = ARROW_SECONDS * np.asarray(s.velocity)  # the displacement in ARROW_SECONDS
         style = "k-" if s.feasible else "k:"
         for ax, idx in views:
-            for pts in arms:
-                ax.plot(*pts[:, idx].T, "-o", color=c, lw=1.2, ms=2, alpha=0.7)
-            ax.plot(*fl[:, idx].T, style, lw=1)
-            ax.plot(*ring[:, idx].T, "m-", lw=0.8)
-            ax.plot(*np.asarray(target)[list(idx)], "o", color="c", ms=5, mec="k", mew=0.4)
+            for i, pts in enumerate(arms):
+                ax.plot(*pts[:, idx].T, "-o", color=c, lw=1.2, ms=2, alpha=0.7,
+                        gid=f"arm{k}_{i}")
+            ax.plot(*fl[:, idx].T, style, lw=1, gid=f"flight{k}")
+            ax.plot(*ring[:, idx].T, "m-", lw=0.8, gid=f"tolerance{k}")
+            ax.plot(*np.asarray(target)[list(idx)], "o", color="c", ms=5, mec="k", mew=0.4,
+                    gid=f"target{k}")
             ax.plot(*np.asarray(s.position)[list(idx)], "o", color="limegreen", ms=5,
-                    mec="k", mew=0.4)
+                    mec="k", mew=0.4, gid=f"release{k}")
             if not s.feasible:
                 ax.plot(*np.asarray(target)[list(idx)], "rx", ms=8)
         ax3.quiver(*s.position, *arrow, color="r", lw=1.2)
         for ax, idx in views[1:]:
             ax.annotate("", xy=np.asarray(s.position)[list(idx)] + arrow[list(idx)],
                         xytext=np.asarray(s.position)[list(idx)],
-                        arrowprops=dict(arrowstyle="->", color="r", lw=1.2))
+                        arrowprops={"arrowstyle": "->", "color": "r", "lw": 1.2})
     for ax, idx in views:
         bases = np.stack([np.asarray(a.base_position) for a in robot.arms])
         ax.plot(*bases[:, idx].T, "ks", ms=6)
@@ -151,19 +196,19 @@ def plot_configurations(robot, states, targets, eta, path, *, tolerance_radius=0
         ax.set_aspect("equal")
         ax.grid(alpha=0.3)
     fig.suptitle("Fig. 10: release configurations (links, green: release position, red: "
-                 "release velocity x 0.25 s), flights (black) to the landing points (cyan), "
-                 f"{tolerance_radius:g} m tolerance (magenta)", fontsize=10)
+                 f"release velocity x {ARROW_SECONDS:g} s), flights (black) to the landing "
+                 f"points (cyan), {tolerance_radius:g} m tolerance (magenta)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
-def plot_joint_states(robot, states, path):
-    """Fig. 11: release joint positions (top) and velocities (bottom) against their limits."""
-    import matplotlib
+def plot_joint_states(robot, states):
+    """Fig. 11: release joint positions (top) and velocities (bottom) against their limits.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Returns:
+      The figure (2 x 2 axes: rows q, dq; columns left, right arm).
+    """
+    plt = _pyplot()
 
     fig, axes = plt.subplots(2, 2, figsize=(12, 7.6), sharex=True)
     colors = plt.get_cmap("tab10")
@@ -177,11 +222,13 @@ def plot_joint_states(robot, states, path):
             ax = axes[row, i]
             for j in range(7):
                 for bound in (lo[j], hi[j]):
-                    ax.plot([joints[j] - 0.4, joints[j] + 0.4], [bound, bound], lim_style, lw=1.2)
+                    ax.plot([joints[j] - 0.4, joints[j] + 0.4], [bound, bound], lim_style, lw=1.2,
+                            gid=f"limit_{field}_{i}")
             for k, s in enumerate(states):
                 vals = np.asarray(getattr(s, field))[7 * i:7 * i + 7]
                 ax.plot(joints + offsets[k], vals, "o" if s.feasible else "x",
-                        color=colors(k % 10), ms=5, label=f"#{k}" if (row, i) == (0, 0) else None)
+                        color=colors(k % 10), ms=5, label=f"#{k}" if (row, i) == (0, 0) else None,
+                        gid=f"{field}{k}_{i}")
             ax.axhline(0.0, color="0.7", lw=0.6)
             unit = "rad" if field == "q" else "rad/s"
             side = "left" if i == 0 else "right"
@@ -195,29 +242,26 @@ def plot_joint_states(robot, states, path):
     fig.suptitle("Fig. 11: joint-space release states (o: feasible, x: not) and limits (red "
                  "dashed: position, black dashed: velocity)", fontsize=10)
     fig.tight_layout(rect=(0.0, 0.07, 1.0, 1.0))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
 def run(cfg: DictConfig) -> dict:
     """Solve, print and plot the release states of ``cfg``; returns the table rows and paths."""
-    if cfg.x64:
-        jax.config.update("jax_enable_x64", True)
-    from jaxtoss.flight import projectile
+    use_x64(cfg.x64)
     from jaxtoss.planning import release
     from jaxtoss.robot import DualArm
 
-    obj = cfg.object
-    eta = (float(cfg.eta) if cfg.eta is not None else
-           float(projectile.eta_of(obj.mass, obj.drag_coefficient, obj.size**2, obj.air_density)))
+    obj = toss_object(cfg.object)
+    eta = float(obj.eta if cfg.eta is None else cfg.eta)
     robot = DualArm.from_config(cfg.robot)
     config = jaxtoss_config.build(release.ReleaseConfig, cfg.release, where="release")
+    backend = cfg.backend or inspect.signature(release.solve_release).parameters["backend"].default
     points = np.asarray(OmegaConf.to_container(cfg.landing_points), float).reshape(-1, 3)
-    states, times, first = solve_points(points, eta, robot=robot, backend=cfg.backend,
-                                        config=config)
+    states, times, first = solve_points(points, eta, robot=robot, backend=backend,
+                                        config=config, box_size=obj.size)
     rows = rows_of(points, states, times, robot)
-    print(f"eta = {eta:.5f} 1/m, backend {cfg.backend}, compile + first call {first:.1f} s, "
-          f"median solve {np.median(times) * 1e3:.1f} ms")
+    print(f"{obj.name}, eta = {eta:.5f} 1/m, backend {backend}, compile + first call "
+          f"{first:.1f} s, median solve {np.median(times) * 1e3:.1f} ms")
     print(format_table(rows))
     ok = [r for r in rows if r["feasible"]]
     print(f"feasible: {len(ok)}/{len(rows)}" + (
@@ -225,21 +269,17 @@ def run(cfg: DictConfig) -> dict:
         f" mm; at a joint velocity limit (>= 99%): "
         f"{sum(r['velocity_ratio'] >= 0.99 for r in ok)}" if ok else ""))
     out = pathlib.Path(HydraConfig.get().runtime.output_dir)
-    paths = [out / cfg.fig10, out / cfg.fig11]
-    plot_configurations(robot, states, points, eta, paths[0],
-                        tolerance_radius=float(cfg.tolerance_radius))
-    plot_joint_states(robot, states, paths[1])
-    if cfg.docs_dir:
-        docs = pathlib.Path(hydra.utils.to_absolute_path(cfg.docs_dir))
-        docs.mkdir(parents=True, exist_ok=True)
-        for p in paths:
-            shutil.copyfile(p, docs / p.name)
+    docs = pathlib.Path(hydra.utils.to_absolute_path(cfg.docs_dir)) if cfg.docs_dir else None
+    figs = ((plot_configurations(robot, states, points, eta,
+                                 tolerance_radius=config.landing_tol), cfg.fig10),
+            (plot_joint_states(robot, states), cfg.fig11))
+    paths = [save_figure(fig, out / name, copy_to=docs, dpi=FIGURE_DPI) for fig, name in figs]
     for p in paths:
         print(f"figure {p}")
-    return {"eta": eta, "rows": rows, "paths": paths, "compile_s": first}
+    return {"eta": eta, "rows": rows, "paths": paths, "compile_s": first, "backend": backend}
 
 
-jaxtoss_config.register()  # the settings classes as structured configs (group "release")
+jaxtoss_config.register()  # the settings classes as structured configs (release, robot, ...)
 
 
 @hydra.main(config_path="pkg://jaxtoss.configs", config_name="release_figures",

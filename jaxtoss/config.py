@@ -126,3 +126,17 @@ def register() -> None:
     cs.store(group="qp", name="default", node=schema(QPSettings))
     for key, obj in OBJECTS.items():
         cs.store(group="object", name=key, node=_to_twin(obj))
+    # Robot layout and the tossable-workspace recipe (the apps' groups "robot", "workspace").
+    from jaxtoss.planning.workspace import WorkspaceConfig
+    from jaxtoss.robot.dual_arm import RobotConfig
+
+    cs.store(group="robot", name="default", node=schema(RobotConfig))
+    cs.store(group="workspace", name="default", node=schema(WorkspaceConfig))
+    # Stage 1-2 settings: the shooting solver (configs/dataset.yaml), the dataset's domain, EM.
+    from jaxtoss.flight.dataset import Domain
+    from jaxtoss.flight.shooting import ShootingConfig
+    from jaxtoss.learning.mixture import EMConfig
+
+    cs.store(group="shooting", name="default", node=schema(ShootingConfig))
+    cs.store(group="domain", name="default", node=schema(Domain))
+    cs.store(group="mixture", name="default", node=schema(EMConfig))

@@ -1,4 +1,5 @@
-"""Locations of the files shipped with jaxtoss (``assets/`` and ``configs/``).
+"""Locations of the files shipped with jaxtoss (``assets/`` and ``configs/``), and the one
+``.npz`` reader and writer of the library's models and datasets.
 
 Both folders are installed as the packages ``jaxtoss.assets`` and ``jaxtoss.configs`` (see
 ``pyproject.toml``), so these paths work from a checkout, an editable install and a wheel.
@@ -7,8 +8,10 @@ Both folders are installed as the packages ``jaxtoss.assets`` and ``jaxtoss.conf
 from __future__ import annotations
 
 import importlib.resources
+import os
 import pathlib
-from collections.abc import Sequence
+import zipfile
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -53,5 +56,31 @@ def read_npz(path, keys: Sequence[str], what: str) -> dict[str, np.ndarray]:
         if name in str(err):
             raise
         raise ValueError(f"{what} file {name!r}: not a readable .npz ({err})") from err
-    except (OSError, EOFError) as err:
+    except (OSError, EOFError, zipfile.BadZipFile) as err:
         raise ValueError(f"{what} file {name!r}: not a readable .npz ({err})") from err
+
+
+def write_npz(path, arrays: Mapping, *, compressed: bool = False) -> pathlib.Path:
+    """Write ``arrays`` (name -> array-like) to an ``.npz`` file, atomically: into a temporary
+    file beside it, then renamed, so a reader (or a resumed run) never sees half a file.
+
+    Args:
+      path: the file; ``.npz`` is appended when it has another suffix.
+      arrays: the entries (numpy arrays, scalars or strings; no pickled objects).
+      compressed: ``numpy.savez_compressed`` instead of ``numpy.savez``.
+
+    Returns:
+      The path written.
+    """
+    path = pathlib.Path(path)
+    if path.suffix != ".npz":
+        path = path.with_name(path.name + ".npz")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    save = np.savez_compressed if compressed else np.savez
+    try:
+        with open(tmp, "wb") as f:
+            save(f, **{k: np.asarray(v) for k, v in arrays.items()})
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path

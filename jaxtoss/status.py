@@ -14,6 +14,7 @@ enum                   codes    stage
 ``EstimatorStatus``    401-499  target estimation (``jaxtoss.motion``)
 ``ControllerStatus``   501-599  the dual-arm controller (``jaxtoss.motion``)
 ``EpisodeStatus``      601-699  simulated episodes (``jaxtoss.sim``)
+``QPStatus``           701-799  the QP solvers (``jaxtoss.planning.qp``)
 =====================  =======  =====================================================
 
 ``status_message(code)`` explains any of them in words; ``status_name(code)`` gives the

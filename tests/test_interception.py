@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from jaxtoss.learning.mixture import GMM
 from jaxtoss.planning import interception as I
 from jaxtoss.planning.interception import InterceptStatus as S
+from jaxtoss.planning.workspace import TossableWorkspace
 
 
 class Blob(NamedTuple):
@@ -54,6 +56,33 @@ def test_predict_target_and_average_speed():
     w = np.array([1.0, 2.0, 5.0])
     np.testing.assert_allclose(I.average_speed(window, w), (w * speeds).sum() / w.sum(),
                                rtol=1e-6)
+
+
+def test_predict_and_average_speed_broadcast_like_loops():
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(4, 1, 3))
+    v = rng.normal(size=(5, 3))
+    times = np.linspace(0.0, 2.0, 7)
+    out = np.asarray(I.predict_target(p, v, times))
+    assert out.shape == (4, 5, 7, 3)
+    for i in range(4):
+        for j in range(5):
+            np.testing.assert_allclose(out[i, j], p[i, 0] + times[:, None] * v[j], rtol=1e-5,
+                                       atol=1e-6)
+    windows = rng.normal(size=(2, 3, 6, 3))
+    w = rng.uniform(0.5, 2.0, size=(3, 6))  # broadcast against the (2,) batch in front
+    got = np.asarray(I.average_speed(windows, w))
+    assert got.shape == (2, 3)
+    for i in range(2):
+        for j in range(3):
+            speeds = np.linalg.norm(windows[i, j], axis=-1)
+            np.testing.assert_allclose(got[i, j], (w[j] * speeds).sum() / w[j].sum(), rtol=1e-5)
+    jitted = jax.jit(lambda a: I.average_speed(a))(jnp.asarray(windows))
+    np.testing.assert_allclose(jitted, np.asarray(I.average_speed(windows)), rtol=1e-6)
+    with pytest.raises(ValueError, match="times"):
+        I.predict_target(TRAY, BELT, 1.0)
+    with pytest.raises(ValueError, match="velocities"):
+        I.average_speed(np.zeros(3))
 
 
 @pytest.mark.parametrize("n_samples", [11, 64, 201])
@@ -172,9 +201,9 @@ def test_jit_matches_eager_and_does_not_recompile():
         jnp.asarray(np.stack([TRAY, [0.75, 1.0, 0.25], [3.0, 2.0, 0.25]]), dtype))
     np.testing.assert_array_equal(vmapped.status, [S.OK, S.OK, S.NO_TOSSABLE_POINT])
     np.testing.assert_allclose(vmapped.position[1], eager.position, atol=1e-5)
-    size = I._intercept_kernel._cache_size()
+    size = I._intercept_jit._cache_size()
     I.select_intercept(ws, TRAY + 0.01, BELT * 1.1)
-    assert I._intercept_kernel._cache_size() == size
+    assert I._intercept_jit._cache_size() == size
 
 
 def hand_intercept(position, distance, direction=(0.0, -1.0, 0.0), status=S.OK):
@@ -213,7 +242,7 @@ def test_state_to_go_hand_computed():
 
 
 def test_state_to_go_statuses():
-    kw = dict(robot_path_length=0.6, robot_average_speed=0.3, target_average_speed=0.3)
+    kw = {"robot_path_length": 0.6, "robot_average_speed": 0.3, "target_average_speed": 0.3}
     late = I.state_to_go(hand_intercept([0.75, 0.1, 0.25], 0.5), 0.5, **kw)
     assert int(late.status) == S.TOO_LATE and float(late.start_time) < 0
     stand = I.state_to_go(hand_intercept([0.75, 0.1, 0.25], 0.0, (0, 0, 0),
@@ -260,7 +289,7 @@ def scipy_motion(x0, xr, gain, vmax, tol):
 def test_linear_ds_path_length_closed_form_and_scipy(x64):
     x0, xr = np.array([0.35, 0.0, 0.80]), np.array([0.68, 0.0, 0.37])  # standby -> release
     d0, gain, tol = np.linalg.norm(x0 - xr), 1.5, 0.01
-    free = I.linear_ds_motion(x0, xr, gain=gain, max_speed=None, tolerance=tol)
+    free = I.linear_ds_motion(x0, xr, gain=gain, max_speed=None, tol=tol)
     assert bool(free.reached)
     np.testing.assert_allclose(free.path_length, d0 - tol, rtol=1e-10)  # straight path
     np.testing.assert_allclose(free.duration, np.log(d0 / tol) / gain, atol=1e-5)
@@ -268,7 +297,7 @@ def test_linear_ds_path_length_closed_form_and_scipy(x64):
     # Saturated (the authors' 1.15 m/s) from further away: the speed is capped for a while.
     x_far = np.array([0.0, 0.5, 1.2])
     vmax = 0.4
-    sat = I.linear_ds_motion(x_far, xr, gain=gain, max_speed=vmax, tolerance=tol)
+    sat = I.linear_ds_motion(x_far, xr, gain=gain, max_speed=vmax, tol=tol)
     d_far = np.linalg.norm(x_far - xr)
     assert d_far > vmax / gain  # the cap is active
     np.testing.assert_allclose(sat.path_length, d_far - tol, rtol=1e-10)
@@ -291,12 +320,13 @@ def test_linear_ds_edge_cases():
     assert not bool(short.reached) and bool(full.reached)
     assert float(full.duration) > 0.5  # the whole motion, flagged as too long
     np.testing.assert_allclose(short.duration, full.duration, rtol=1e-6)
-    for bad in [dict(start_position=np.array([np.nan, 0, 0])), dict(gain=0.0),
-                dict(tolerance=-1.0)]:
-        kw = dict(start_position=np.zeros(3), release_position=xr) | bad
+    for bad in [{"start_position": np.array([np.nan, 0, 0])}, {"gain": 0.0},
+                {"tol": -1.0}]:
+        kw = {"start_position": np.zeros(3), "release_position": xr} | bad
         out = I.linear_ds_motion(**kw)
         assert not bool(out.reached) and float(out.path_length) == 0.0
-        assert np.isfinite(float(out.average_speed))
+        assert float(out.average_speed) == 0.0
+        assert float(out.duration) == np.inf  # never arrives: "not reached" is inf
     jitted = jax.jit(lambda a, b: I.linear_ds_motion(a, b))(jnp.zeros(3), jnp.asarray(xr))
     eager = I.linear_ds_motion(np.zeros(3), xr)
     for a, b in zip(eager, jitted):
@@ -304,9 +334,6 @@ def test_linear_ds_edge_cases():
 
 
 def test_on_a_tossable_workspace_built_from_a_gmm():
-    workspace = pytest.importorskip("jaxtoss.planning.workspace", reason="jaxtoss.planning.workspace not written yet")
-    from jaxtoss.learning.mixture import GMM
-
     # Two anisotropic components, the stronger one off the belt line: the best point of the
     # path is not a component mean, and only a brute force knows it.
     rot = np.array([[np.cos(0.6), -np.sin(0.6), 0.0], [np.sin(0.6), np.cos(0.6), 0.0],
@@ -314,7 +341,7 @@ def test_on_a_tossable_workspace_built_from_a_gmm():
     cov = np.stack([rot @ np.diag([0.08, 0.02, 0.03]) @ rot.T, np.diag([0.05, 0.1, 0.04])])
     gmm = GMM(np.array([0.7, 0.3], np.float32),
               np.array([[0.9, 0.2, 0.4], [0.6, -0.5, 0.2]], np.float32), cov.astype(np.float32))
-    ws = workspace.TossableWorkspace.from_gmm(gmm, threshold=1.0, eta=0.0224)
+    ws = TossableWorkspace.from_gmm(gmm, threshold=1.0, eta=0.0224)
     out = I.select_intercept(ws, TRAY, BELT, n_samples=51)
     times = np.linspace(0.0, I.DEFAULT_HORIZON, 20001)
     dense = np.asarray(ws.likelihood(TRAY + times[:, None] * BELT))
@@ -324,6 +351,36 @@ def test_on_a_tossable_workspace_built_from_a_gmm():
     jitted = jax.jit(lambda w, p: I.select_intercept(w, p, jnp.asarray(BELT, jnp.float32)))(
         ws, jnp.asarray(TRAY, jnp.float32))
     np.testing.assert_allclose(jitted.position, out.position, atol=1e-6)
+    # A batch of targets through vmap, the workspace closed over and passed as an argument.
+    starts = jnp.asarray(np.stack([TRAY, TRAY + [0.1, 0.5, 0.0]]), jnp.float32)
+    belt = jnp.asarray(BELT, jnp.float32)
+    closed = jax.vmap(lambda p: I.select_intercept(ws, p, belt, n_samples=51))(starts)
+    passed = jax.jit(jax.vmap(lambda w, p: I.select_intercept(w, p, belt, n_samples=51),
+                              in_axes=(None, 0)))(ws, starts)
+    np.testing.assert_allclose(closed.position[0], out.position, atol=1e-5)
+    np.testing.assert_allclose(passed.time, closed.time, atol=1e-5)
+
+
+def test_configs_hold_the_defaults_and_refuse_bad_values():
+    import inspect
+
+    icfg, mcfg = I.InterceptConfig(), I.MotionEstimateConfig()
+    params = inspect.signature(I.select_intercept).parameters
+    for name in ("horizon", "min_time", "n_samples", "refine_iterations", "newton_iterations",
+                 "stationary_speed"):
+        assert params[name].default == getattr(icfg, name), name
+    params = inspect.signature(I.linear_ds_motion).parameters
+    for name in ("gain", "max_speed", "tol", "max_time"):
+        assert params[name].default == getattr(mcfg, name), name
+    hash(icfg), hash(mcfg)  # static under jit
+    for bad in ({"n_samples": 2}, {"min_time": 5.0, "horizon": 4.0}, {"robot_origin": (0, 0)}):
+        with pytest.raises(ValueError):
+            I.InterceptConfig(**bad)
+    with pytest.raises(ValueError, match="tol"):
+        I.MotionEstimateConfig(tol=0.0)
+    # The kernel takes max_speed=None (no saturation) as the config allows.
+    free = I.ds_motion_kernel(jnp.zeros(3), jnp.ones(3), 1.5, None, 0.01, 10.0)
+    np.testing.assert_allclose(free.path_length, np.sqrt(3) - 0.01, rtol=1e-6)
 
 
 def test_default_tray_on_the_shipped_workspace():
@@ -332,7 +389,8 @@ def test_default_tray_on_the_shipped_workspace():
     ws = TossableWorkspace.default()
     out = I.select_intercept(ws, TRAY, BELT)
     assert int(out.status) == S.OK and bool(out.tossable)
-    np.testing.assert_allclose(np.asarray(out.position)[[0, 2]], TRAY[[0, 2]], atol=1e-6)  # on the belt
+    # on the belt
+    np.testing.assert_allclose(np.asarray(out.position)[[0, 2]], TRAY[[0, 2]], atol=1e-6)
     assert bool(ws.is_tossable(out.position))
     # Independent brute force: no point of a 20x finer grid of the path scores higher.
     times = np.linspace(0.0, I.DEFAULT_HORIZON, 4001)

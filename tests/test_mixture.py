@@ -14,12 +14,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import yaml
 from scipy.stats import multivariate_normal
 from sklearn.mixture import GaussianMixture
 
 from jaxtoss.learning import mixture as mx
-from jaxtoss.resources import config_dir
 
 
 def _random_gmm(seed: int, k: int, d: int, spread: float = 3.0):
@@ -122,8 +120,8 @@ def test_autodiff_jacobian_equals_closed_form_and_fd(x64):
     eps = 1e-6
     fd = np.stack(
         [
-            (np.asarray(mx.regress(model, x + eps * e)) - np.asarray(mx.regress(model, x - eps * e)))
-            / (2 * eps)
+            (np.asarray(mx.regress(model, x + eps * e))
+             - np.asarray(mx.regress(model, x - eps * e))) / (2 * eps)
             for e in np.eye(4)
         ],
         axis=-1,
@@ -169,7 +167,9 @@ def test_jit_vmap_grad_agree_with_eager(x64):
     vm = jax.vmap(jax.vmap(lambda q: mx.regress(model, q)))(jnp.asarray(x))
     np.testing.assert_allclose(np.asarray(vm), eager, rtol=1e-12)
     # grad-of-vmap vs vmap-of-grad of a scalar of the regression
-    f = lambda q: jnp.sum(mx.regress(model, q) ** 2)  # noqa: E731
+    def f(q):
+        return jnp.sum(mx.regress(model, q) ** 2)
+
     xf = jnp.asarray(x.reshape(-1, 2))
     g1 = jax.grad(lambda xs: jnp.sum(jax.vmap(f)(xs)))(xf)
     g2 = jax.vmap(jax.grad(f))(xf)
@@ -198,7 +198,7 @@ def test_no_recompile_on_second_call():
 @pytest.fixture(scope="module")
 def fitted(synthetic):
     with jax.enable_x64(True):
-        gmm, info = mx.fit(synthetic[0], 4, jax.random.key(0), n_init=2)
+        gmm, info = mx.fit(synthetic[0], 4, jax.random.key(0), config=mx.EMConfig(n_init=2))
         gmm = mx.GMM(*(np.asarray(a) for a in gmm))
         info = mx.FitInfo(*(np.asarray(a) for a in info))
     return gmm, info
@@ -207,8 +207,9 @@ def fitted(synthetic):
 def test_em_reaches_sklearn_heldout_loglik(synthetic, fitted):
     train, test = synthetic
     gmm, info = fitted
-    assert bool(info.converged) and 1 <= int(info.n_iter) <= mx.MAX_ITER
-    sk = GaussianMixture(4, tol=mx.TOL, reg_covar=mx.REG_COVAR, random_state=0).fit(train)
+    em = mx.EMConfig()
+    assert bool(info.converged) and 1 <= int(info.n_iter) <= em.max_iterations
+    sk = GaussianMixture(4, tol=em.tol, reg_covar=em.reg_covar, random_state=0).fit(train)
     with jax.enable_x64(True):
         ours_test = float(jnp.mean(mx.log_prob(mx.GMM(*map(jnp.asarray, gmm)), test)))
         ours_train = float(jnp.mean(mx.log_prob(mx.GMM(*map(jnp.asarray, gmm)), train)))
@@ -226,8 +227,9 @@ def init4(synthetic):
 def test_em_from_same_init_matches_sklearn_step_for_step(x64, synthetic, init4):
     """Same start, same criterion: same iterations and parameters (also checks chunking)."""
     train = synthetic[0]
-    kw = dict(tol=1e-6, reg_covar=1e-6, max_iter=50)
-    gmm, info = mx.fit_from(train, init4, chunk_size=1000, **kw)  # 4 chunks
+    kw = {"tol": 1e-6, "reg_covar": 1e-6}
+    em = mx.EMConfig(max_iterations=50, chunk_size=1000, **kw)  # 4 chunks
+    gmm, info = mx.fit_from(train, init4, config=em)
     sk = GaussianMixture(
         4,
         init_params="random_from_data",
@@ -235,6 +237,7 @@ def test_em_from_same_init_matches_sklearn_step_for_step(x64, synthetic, init4):
         means_init=init4.means,
         precisions_init=np.linalg.inv(init4.covariances),
         random_state=0,
+        max_iter=em.max_iterations,
         **kw,
     ).fit(train)
     assert int(info.n_iter) == sk.n_iter_
@@ -243,20 +246,22 @@ def test_em_from_same_init_matches_sklearn_step_for_step(x64, synthetic, init4):
     np.testing.assert_allclose(np.asarray(gmm.covariances), sk.covariances_, rtol=1e-6, atol=1e-8)
 
 
-def test_em_max_iter_and_float32(synthetic, fitted, init4):
+def test_em_max_iterations_and_float32(synthetic, fitted, init4):
     train = synthetic[0].astype(np.float32)
-    gmm, info = mx.fit(train, 4, jax.random.key(0), n_init=2)
+    gmm, info = mx.fit(train, 4, jax.random.key(0), config=mx.EMConfig(n_init=2))
     assert gmm.means.dtype == jnp.float32 and info.log_likelihood.dtype == jnp.float32
-    np.testing.assert_allclose(float(info.log_likelihood), float(fitted[1].log_likelihood), atol=1e-3)
+    np.testing.assert_allclose(float(info.log_likelihood), float(fitted[1].log_likelihood),
+                               atol=1e-3)
     init32 = mx.GMM(*(a.astype(np.float32) for a in init4))
-    _, info1 = mx.fit_from(train, init32, max_iter=1)
+    _, info1 = mx.fit_from(train, init32, config=mx.EMConfig(max_iterations=1))
     assert int(info1.n_iter) == 1 and not bool(info1.converged)
 
 
 def test_em_empty_components_stay_finite():
     # 3 distinct points repeated, 6 components: some components must end up empty.
     x = np.repeat(np.array([[0.0, 0.0], [5.0, 5.0], [0.0, 9.0]], np.float32), 30, axis=0)
-    gmm, info = mx.fit(x, 6, jax.random.key(1), max_iter=20, chunk_size=32)
+    gmm, info = mx.fit(x, 6, jax.random.key(1),
+                       config=mx.EMConfig(max_iterations=20, chunk_size=32))
     for a in gmm:
         assert np.all(np.isfinite(np.asarray(a)))
     assert np.isfinite(float(info.log_likelihood))
@@ -284,7 +289,8 @@ def test_select_bic_picks_true_k_and_matches_sklearn_bic(x64):
     rng = np.random.default_rng(2)
     comp = rng.choice(3, size=1500, p=w)
     x = m[comp] + np.einsum("nij,nj->ni", np.linalg.cholesky(c)[comp], rng.normal(size=(1500, 2)))
-    best, res = mx.select_bic(x, [2, 3, 4], jax.random.key(0), max_iter=100)
+    best, res = mx.select_bic(x, [2, 3, 4], jax.random.key(0),
+                              config=mx.EMConfig(max_iterations=100))
     assert res.n_components[res.best_index] == 3 and best.means.shape == (3, 2)
     assert res.bic.shape == (3,) and len(res.gmms) == 3
     for k, g, b in zip(res.n_components, res.gmms, res.bic, strict=True):
@@ -355,8 +361,10 @@ def test_bad_input_errors_name_the_argument():
         (lambda: mx.fit(bad_data, 2, key), "data"),
         (lambda: mx.fit(np.ones(10), 2, key), "data"),
         (lambda: mx.fit(np.ones((5, 2)), 6, key), "n_components"),
-        (lambda: mx.fit(np.ones((5, 2)), 2, key, max_iter=0), "max_iter"),
-        (lambda: mx.fit(np.ones((5, 2)), 2, key, tol=-1.0), "tol"),
+        (lambda: mx.EMConfig(max_iterations=0), "max_iterations"),
+        (lambda: mx.EMConfig(kmeans_iterations=-1), "kmeans_iterations"),
+        (lambda: mx.EMConfig(tol=-1.0), "tol"),
+        (lambda: mx.EMConfig(reg_covar=float("nan")), "reg_covar"),
         (lambda: mx.fit(np.ones((5, 2)), 2, key, sample_weight=np.ones(4)), "sample_weight"),
         (lambda: mx.fit_from(np.ones((5, 3)), g), "data"),
         (lambda: mx.log_prob(g, np.ones((2, 3))), "x"),
@@ -367,22 +375,35 @@ def test_bad_input_errors_name_the_argument():
         (lambda: mx.regress(g, np.ones((2, 2))), "in_dims"),
         (lambda: mx.regress(mx.condition(g, (0, 1)), np.ones((2, 2)), (0, 1)), "in_dims"),
         (lambda: mx.select_bic(np.ones((5, 2)), [], key), "candidates"),
-        (lambda: mx.log_prob(g[:2], np.ones((2, 4))), "gmm"),
     ]
     for fn, name in cases:
         with pytest.raises(ValueError, match=name):
             fn()
+    # Wrong types are TypeErrors, naming the argument.
+    with pytest.raises(TypeError, match="gmm"):
+        mx.log_prob(g[:2], np.ones((2, 4)))
+    with pytest.raises(TypeError, match="config"):
+        mx.fit(np.ones((5, 2)), 2, key, config={"max_iterations": 3})
 
 
-def test_config_defaults_match_code():
-    cfg = yaml.safe_load((config_dir() / "mixture" / "default.yaml").read_text())
-    assert cfg["max_iter"] == mx.MAX_ITER
-    assert cfg["tol"] == mx.TOL
-    assert cfg["reg_covar"] == mx.REG_COVAR
-    assert cfg["n_init"] == mx.N_INIT
-    assert cfg["kmeans_iter"] == mx.KMEANS_ITER
-    assert cfg["chunk_size"] == mx.CHUNK_SIZE
-    assert all(isinstance(k, int) and k > 0 for k in cfg["bic_candidates"])
+def test_em_settings_reach_hydra_from_the_code():
+    """Group ``mixture`` is EMConfig itself (no YAML copy): defaults, overrides, refusals."""
+    from hydra import compose, initialize_config_module
+
+    from jaxtoss import config
+
+    config.register()
+    with initialize_config_module("jaxtoss.configs", version_base="1.3"):
+        plain = compose("throwing_map")
+        tuned = compose("throwing_map", overrides=["mixture.max_iterations=7",
+                                                   "mixture.kmeans_iterations=3"])
+        with pytest.raises(Exception, match="max_iter"):
+            compose("throwing_map", overrides=["mixture.max_iter=7"])  # the old spelling
+    assert config.build(mx.EMConfig, plain.mixture) == mx.EMConfig()
+    assert config.build(mx.EMConfig, tuned.mixture) == mx.EMConfig(max_iterations=7,
+                                                                    kmeans_iterations=3)
+    with pytest.raises(ValueError, match="mixture: tol"):
+        config.build(mx.EMConfig, {**plain.mixture, "tol": -1.0}, where="mixture")
 
 
 def test_all_names_exist():

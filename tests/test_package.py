@@ -1,7 +1,6 @@
 """The package surface: exported names exist, shipped files are found, the apps run."""
 
 import ast
-import importlib
 import json
 import pathlib
 import subprocess
@@ -15,10 +14,11 @@ import jaxtoss
 from jaxtoss import resources
 
 
-@pytest.mark.parametrize("module", [jaxtoss, jaxtoss.flight.projectile, jaxtoss.flight.shooting,
-                                    jaxtoss.learning.mixture, jaxtoss.learning.throwing_map, jaxtoss.robot,
-                                    jaxtoss.planning.qp, jaxtoss.planning.release, jaxtoss.planning.workspace,
-                                    jaxtoss.planning.interception])
+@pytest.mark.parametrize("module", [
+    jaxtoss, jaxtoss.flight, jaxtoss.flight.projectile, jaxtoss.flight.shooting,
+    jaxtoss.learning, jaxtoss.learning.mixture, jaxtoss.learning.throwing_map, jaxtoss.robot,
+    jaxtoss.planning, jaxtoss.planning.qp, jaxtoss.planning.release, jaxtoss.planning.workspace,
+    jaxtoss.planning.interception, jaxtoss.planning.planner, jaxtoss.status])
 def test_all_names_exist(module):
     assert module.__all__
     for name in module.__all__:

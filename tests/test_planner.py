@@ -6,15 +6,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 import scipy_reference as ref
-from jaxtoss.planning import planner as P
-from jaxtoss.learning.mixture import GMM
+
 from jaxtoss.flight.objects import TossObject
+from jaxtoss.learning.mixture import GMM
+from jaxtoss.planning import planner as P
 from jaxtoss.planning.release import ReleaseStatus, default_start
+from jaxtoss.planning.workspace import TossableWorkspace
 from jaxtoss.robot import DualArm
 from jaxtoss.status import status_message
-from jaxtoss.planning.workspace import TossableWorkspace
 
 ROBOT = DualArm.default()
 BOX = TossObject.paper_box()

@@ -20,12 +20,10 @@ import pytest
 from jax import lax
 from jax.extend import core as jcore
 
-from jaxtoss.flight import shooting
-
-from jaxtoss.learning import mixture, throwing_map
-
-from jaxtoss.planning import interception, qp, workspace
 from jaxtoss._precision import highest_precision, kernel_precision, precision_override
+from jaxtoss.flight import shooting
+from jaxtoss.learning import mixture, throwing_map
+from jaxtoss.planning import interception, qp, workspace
 from jaxtoss.robot import DualArm, dual_grasp_kinematics
 from jaxtoss.robot.grasp import grasp_jacobians, grasp_pinv, object_pose_from_tools
 
@@ -108,7 +106,7 @@ def _float():
     return jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _qp(dtype):
     rng = np.random.default_rng(0)
     n, m, p = 6, 4, 2
@@ -133,7 +131,7 @@ def _points(n, d, dtype, seed=1):
     return jnp.asarray(np.random.default_rng(seed).normal(size=(n, d)), dtype)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _map(parameterisation, dtype):
     """A throwing map from a random GMM of the right dimension (structure, not accuracy)."""
     d_in, d_out = throwing_map._N_IN[parameterisation], throwing_map._N_OUT[parameterisation]
@@ -177,12 +175,10 @@ def test_mixture_em(caller):
     x, init = _points(64, 3, dt), _gmm(3, 3, dt)
     # EM from given parameters: standardisation, the E-step (scan over chunks), the M-step
     # with its Cholesky check, in the while loop.
-    assert_highest(lambda x: mixture._fit_from_jit(x, None, init, 1e-3, 1e-6, max_iter=3,
-                                                  chunk_size=16), x)
+    em = mixture.EMConfig(max_iterations=3, n_init=2, kmeans_iterations=2, chunk_size=16)
+    assert_highest(lambda x: mixture._fit_from_jit(x, None, init, em), x)
     # The full fit: k-means++ seeding and Lloyd iterations before EM, over restarts.
-    assert_highest(lambda x, key: mixture._fit_jit(x, None, key, 1e-3, 1e-6, n_components=3,
-                                                  max_iter=3, n_init=2, kmeans_iter=2,
-                                                  chunk_size=16), x, jax.random.key(0))
+    assert_highest(lambda x, key: mixture._fit_jit(x, None, key, 3, em), x, jax.random.key(0))
 
 
 def test_mixture_densities_and_regression(caller):
@@ -221,8 +217,8 @@ def test_shipped_throwing_map_and_refine(caller):
     assert_highest(tm.predict_and_jacobian, x, e, min_dots=0)
     v = jnp.asarray(np.tile([2.5, 0.0, 2.5], (len(x), 1)), tm.dtype)
     assert_highest(lambda x, e, v: throwing_map.refine(x, e, v, mode="least_norm",
-                                                      iterations=2), x, e, v)
-    assert_highest(lambda x, e, v: throwing_map.refine(x, e, v, iterations=2), x, e, v)
+                                                      max_iterations=2), x, e, v)
+    assert_highest(lambda x, e, v: throwing_map.refine(x, e, v, max_iterations=2), x, e, v)
 
 
 def test_dual_arm_kinematics(caller):
@@ -250,10 +246,10 @@ def test_shooting_min_speed_kernel():
     # Newton on the envelope through forward-mode derivatives of the RK4 rollout: elementwise
     # today (no product); checked so that a product added later is traced at HIGHEST. Once,
     # under the caller's "default" (its trace takes seconds).
+    cfg = shooting.ShootingConfig(max_speed=10.0, max_iterations=3)
+    kernel = functools.partial(shooting._min_speed_kernel, config=cfg)
     with jax.default_matmul_precision("default"):
-        assert_highest(lambda x, e: shooting._min_speed_flat(
-            x, e, max_speed=10.0, iterations=3, landing_tol=1e-4, step=0.02, max_time=3.0),
-            x, e, min_dots=0)
+        assert_highest(jax.vmap(kernel), x, e, min_dots=0)
 
 
 def test_workspace_likelihood_and_interception(caller):

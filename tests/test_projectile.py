@@ -4,8 +4,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 import scipy_reference as ref
+
 from jaxtoss.flight import projectile as P
 
 
@@ -62,6 +62,13 @@ def test_trajectory_matches_scipy(x64):
         tr = P.trajectory(x0[i], v0[i], eta[i], times)
         np.testing.assert_allclose(tr.position, ref.trajectory(x0[i], v0[i], eta[i], times),
                                    atol=1e-9)
+    # Broadcasting: a (3, 1) batch of releases over two values of eta, times shared.
+    both = P.trajectory(x0[:, None], v0[:, None], np.array([eta[0], 0.0]), times)
+    assert both.position.shape == (3, 2, 25, 3) and both.velocity.shape == (3, 2, 25, 3)
+    for i in range(3):
+        for j, e in enumerate((eta[0], 0.0)):
+            np.testing.assert_allclose(both.position[i, j],
+                                       P.trajectory(x0[i], v0[i], e, times).position, atol=1e-12)
 
 
 def test_landing_gradients_match_finite_differences(x64):
@@ -90,7 +97,9 @@ def test_early_exit_equals_full_scan(x64):
     np.testing.assert_allclose(early.time, full.time, atol=1e-12)
 
     def jac(early_exit):
-        f = lambda v: P.landing(x0[0], v, eta[0], h[0], early_exit=early_exit).position  # noqa
+        def f(v):
+            return P.landing(x0[0], v, eta[0], h[0], early_exit=early_exit).position
+
         return jax.jit(jax.jacfwd(f))(jnp.asarray(v0[0]))
 
     np.testing.assert_allclose(jac(True), jac(False), atol=1e-10)
@@ -117,12 +126,21 @@ def test_unreached_and_invalid_inputs_report_status():
     h = np.array([5.0, -1.0, -1.0, -1.0], np.float32)  # 5 m is above the apex
     out = jax.jit(P.landing)(x0, v0, eta, h)  # inside jit: statuses, not exceptions
     np.testing.assert_array_equal(out.reached, [False, True, False, False])
-    assert np.all(np.isnan(out.position[np.array([0, 2, 3])])) and np.all(np.isfinite(out.position[1]))
+    # "Not reached" is inf, never NaN (docs/conventions.md), for position and time alike.
+    missed = np.array([0, 2, 3])
+    assert np.all(np.isposinf(out.position[missed])) and np.all(np.isposinf(out.time[missed]))
+    assert np.all(np.isfinite(out.position[1])) and np.isfinite(out.time[1])
+    assert not np.any(np.isnan(out.position)) and not np.any(np.isnan(out.time))
     # A flight longer than max_time is not reached either.
-    assert not bool(P.landing(x0[1], v0[1], 0.0, -100.0, max_time=1.0).reached)
+    late = P.landing(x0[1], v0[1], 0.0, -100.0, max_time=1.0)
+    assert not bool(late.reached) and np.isposinf(late.time)
     # Gradients stay finite on reached entries even when the batch holds unreached ones.
-    g = jax.grad(lambda v: jnp.nansum(P.landing(np.nan_to_num(x0), v, 0.1, h).position))(v0)
-    assert np.all(np.isfinite(g))
+    def reached_sum(v):
+        out = P.landing(np.nan_to_num(x0), v, 0.1, h)
+        return jnp.sum(jnp.where(out.reached[:, None], out.position, 0.0))
+
+    g = jax.grad(reached_sum)(v0)
+    assert np.all(np.isfinite(g)) and np.any(g != 0)
 
 
 def test_apex_inside_one_step_is_found(x64):
@@ -178,3 +196,5 @@ def test_fit_eta_recovers_drag_from_noisy_flight(eta_true):
     np.testing.assert_allclose(fit.release_velocity, v0, atol=0.05)
     np.testing.assert_allclose(fit.release_position, x0, atol=0.005)
     assert float(fit.rms_residual) < 0.005
+    # The iteration limit is a limit: a budget of 2 stops after 2 L-BFGS iterations.
+    assert int(P.fit_eta(times, noisy, max_iterations=2).iterations) == 2

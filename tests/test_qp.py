@@ -4,17 +4,15 @@ The reference builds Clarabel's problem from the dense data here, independently 
 module's CSC pattern code.
 """
 
-import pathlib
 
+import clarabel  # a core dependency (the reference backend): never skipped
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from jaxtoss.planning import qp as Q
-
-clarabel = pytest.importorskip("clarabel")
-sp = pytest.importorskip("scipy.sparse")
 
 BACKENDS = ("jax", "clarabel")
 N, M, PI = 14, 12, 3  # one problem shape for (almost) every test: one compilation per dtype
@@ -25,7 +23,9 @@ def pad(qp, m=M, p=PI):
     rows, infinite sides: absent). Keeps the tests to one compiled shape; exercises both."""
     n = qp.q.shape[0]
     dm, dp = m - qp.b_eq.shape[0], p - qp.l_ineq.shape[0]
-    z = lambda *s: jnp.zeros(s, qp.q.dtype)
+    def z(*shape):
+        return jnp.zeros(shape, qp.q.dtype)
+
     return qp._replace(
         A_eq=jnp.concatenate([qp.A_eq, z(dm, n)]), b_eq=jnp.concatenate([qp.b_eq, z(dm)]),
         A_ineq=jnp.concatenate([qp.A_ineq, z(dp, n)]),
@@ -95,8 +95,9 @@ def reference(qp):
     """Clarabel on the dense data, tight tolerances; returns (status name, x, objective)."""
     P, q, A, b, lo, hi, G, gl, gu = (np.asarray(a, np.float64) for a in qp)
     n, m = q.shape[0], b.shape[0]
-    I = np.eye(n)
-    rows = [A, -I[np.isfinite(lo)], I[np.isfinite(hi)], -G[np.isfinite(gl)], G[np.isfinite(gu)]]
+    eye = np.eye(n)
+    rows = [A, -eye[np.isfinite(lo)], eye[np.isfinite(hi)], -G[np.isfinite(gl)],
+            G[np.isfinite(gu)]]
     rhs = [b, -lo[np.isfinite(lo)], hi[np.isfinite(hi)], -gl[np.isfinite(gl)], gu[np.isfinite(gu)]]
     Am, bm = np.vstack(rows), np.concatenate(rhs)
     cones = ([clarabel.ZeroConeT(m)] if m else []) + [clarabel.NonnegativeConeT(len(bm) - m)]
@@ -110,7 +111,7 @@ def reference(qp):
 
 
 def violation(qp, x):
-    P, q, A, b, lo, hi, G, gl, gu = (np.asarray(a, np.float64) for a in qp)
+    _P, _q, A, b, lo, hi, G, gl, gu = (np.asarray(a, np.float64) for a in qp)
     x = np.asarray(x, np.float64)
     gx = G @ x
     return max(np.max(np.abs(A @ x - b), initial=0.0), np.max(lo - x), np.max(x - hi),
@@ -126,7 +127,8 @@ def check_against_reference(qp, sol, unique, obj_tol=1e-6, viol_tol=1e-7):
     assert violation(qp, sol.x) <= viol_tol
     assert float(sol.primal_residual) <= viol_tol
     if unique:
-        np.testing.assert_allclose(np.asarray(sol.x), x_ref, atol=1e-5 * max(1.0, np.max(np.abs(x_ref))))
+        np.testing.assert_allclose(np.asarray(sol.x), x_ref,
+                                   atol=1e-5 * max(1.0, np.max(np.abs(x_ref))))
 
 
 # ------------------------------------------------------------------------------------------
@@ -184,6 +186,8 @@ def test_clarabel_float64_survives_x64_context(x64):
     qp = grasp_qp(np.random.default_rng(11))
     for _ in range(8):
         sj, sc = Q.solve(qp), Q.solve(qp, backend="clarabel")
+        assert bool(sj.converged) and bool(sc.converged)
+        np.testing.assert_allclose(float(sc.objective), float(sj.objective), rtol=1e-6)
         assert float(sc.dual_residual) <= 1e-8
         assert float(jnp.max(jnp.abs(sc.y_eq))) < 1e3
 
@@ -200,7 +204,7 @@ def infeasible_qps(rng):
 def _infeasible_qps(rng):
     n = N
     P, q = np.eye(n), np.zeros(n)
-    box = dict(lower=np.zeros(n), upper=np.full(n, 0.1))
+    box = {"lower": np.zeros(n), "upper": np.full(n, 0.1)}
     # equalities contradict the bounds
     yield Q.make_qp(P, q, A_eq=np.ones((1, n)), b_eq=[10.0], **box)
     # random rank-deficient equalities whose solutions all lie outside the box
@@ -240,7 +244,25 @@ def test_nonfinite_input_is_invalid(x64, backend, field):
     sol = Q.solve(qp, backend=backend)
     assert int(sol.status) == Q.QPStatus.INVALID_INPUT
     assert not bool(sol.converged)
-    assert np.all(np.isnan(sol.x))
+    # Never NaN: zeros for the point and multipliers, inf for what does not exist.
+    for leaf in (sol.x, sol.y_eq, sol.z, sol.z_ineq):
+        np.testing.assert_array_equal(np.asarray(leaf), 0.0)
+    for leaf in (sol.objective, sol.primal_residual, sol.dual_residual):
+        assert float(leaf) == np.inf
+    batched = jax.vmap(lambda a: Q.solve(a, backend=backend))(batch_of([qp, random_qp(
+        np.random.default_rng(1))]))
+    assert not any(np.isnan(np.asarray(leaf, float)).any() for leaf in batched)
+    assert bool(batched.converged[1]) and not bool(batched.converged[0])
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_inconsistent_equalities_give_finite_output(x64, backend):
+    qp = random_qp(np.random.default_rng(3))
+    qp = qp._replace(A_eq=qp.A_eq.at[1].set(qp.A_eq[0]),
+                     b_eq=qp.b_eq.at[1].set(qp.b_eq[0] + 1.0))  # two rows, two values
+    sol = Q.solve(qp, backend=backend)
+    assert int(sol.status) == Q.QPStatus.PRIMAL_INFEASIBLE and not bool(sol.converged)
+    assert all(np.all(np.isfinite(np.asarray(leaf, float))) for leaf in sol)
 
 
 # ------------------------------------------------------------------------------------------
@@ -349,7 +371,7 @@ def test_status_mapping_covers_clarabel():
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_iteration_budget_reported(x64, backend):
     qp = random_qp(np.random.default_rng(4))
-    s = Q.QPSettings(max_iter=1, clarabel_max_iter=1, reduced_tol_factor=1.0)
+    s = Q.QPSettings(max_iterations=1, clarabel_max_iterations=1, reduced_tol_factor=1.0)
     sol = Q.solve(qp, backend=backend, settings=s)
     assert int(sol.status) == Q.QPStatus.MAX_ITERATIONS
     assert not bool(sol.converged) and int(sol.iterations) == 1
@@ -360,11 +382,11 @@ def test_injected_clarabel_status_reaches_solution(x64, monkeypatch):
     real = Q._clarabel_one
 
     def fake(*args):
-        out, _, its = real(*args)  # noqa: F841
+        out, _, its = real(*args)
         return out, int(Q.QPStatus.INSUFFICIENT_PROGRESS), its
 
     monkeypatch.setattr(Q, "_clarabel_one", fake)
-    sol = Q.solve(qp, backend="clarabel", settings=Q.QPSettings(clarabel_max_iter=77))
+    sol = Q.solve(qp, backend="clarabel", settings=Q.QPSettings(clarabel_max_iterations=77))
     assert int(sol.status) == Q.QPStatus.INSUFFICIENT_PROGRESS and not bool(sol.converged)
 
 
@@ -416,6 +438,21 @@ def test_bad_backend_and_type():
         Q.solve(qp, backend="osqp")
     with pytest.raises(ValueError, match="qp"):
         Q.solve(tuple(qp))
+
+
+def test_settings_names_and_deprecated_spellings():
+    import dataclasses
+
+    names = [f.name for f in dataclasses.fields(Q.QPSettings)]
+    assert "max_iterations" in names and "clarabel_max_iterations" in names
+    assert "max_iter" not in names and "clarabel_max_iter" not in names  # not in Hydra
+    with pytest.warns(DeprecationWarning, match="max_iterations"):
+        old = Q.QPSettings(max_iter=7, clarabel_max_iter=9)
+    assert old == Q.QPSettings(max_iterations=7, clarabel_max_iterations=9)
+    assert hash(old) == hash(Q.QPSettings(max_iterations=7, clarabel_max_iterations=9))
+    with pytest.raises(ValueError, match="max_iterations"):
+        Q.QPSettings(max_iterations=-1)
+    assert Q.QPSettings().resolved(jnp.float32).tol == Q.DTYPE_DEFAULTS["float32"]["tol"]
 
 
 def test_public_names():

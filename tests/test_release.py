@@ -12,8 +12,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 import scipy_reference as ref
+
 from jaxtoss.planning import release as R
 from jaxtoss.robot import GRASP_ROTATIONS, DualArm, closure
 
@@ -29,6 +29,11 @@ CFG = R.ReleaseConfig()
 REACHABLE = np.array([[0.8, -0.1, 0.25], [0.72, 0.31, 0.25], [0.694, 0.033, 0.216],
                       [0.855, 0.118, 0.107], [0.612, 0.12, 0.267], [0.66, -0.09, 0.19]])
 NEAR_MISSES = np.array([[0.921, 0.18, 0.208], [0.907, 0.181, 0.3]])
+
+
+def _at(tree, i):
+    """Item i of a batched result."""
+    return jax.tree.map(lambda a: a[i], tree)
 
 
 def _angle(r):
@@ -84,7 +89,7 @@ def check_state(out, target, spin=CFG.max_release_spin):
 def test_states_hold_the_box_and_land_jax_backend():
     out = R.solve_release_batch(REACHABLE, ETA, backend="jax")
     assert bool(np.all(out.feasible)), [R.status_message(s) for s in out.status]
-    errs = [check_state(jax.tree.map(lambda a: a[i], out), t) for i, t in enumerate(REACHABLE)]
+    errs = [check_state(_at(out, i), t) for i, t in enumerate(REACHABLE)]
     assert np.median(errs) <= 0.005
 
 
@@ -100,7 +105,7 @@ def test_near_misses_are_not_feasible():
     """States that land a few centimetres off are refused (the landing check is not loose)."""
     out = R.solve_release_batch(NEAR_MISSES, ETA)
     for i, target in enumerate(NEAR_MISSES):
-        state = jax.tree.map(lambda a: a[i], out)
+        state = _at(out, i)
         m = measures(state.q, state.dq)
         err = landing_error(m, target)
         assert 0.05 < err < 0.3, err  # a near miss, not a wild one
@@ -289,7 +294,7 @@ def test_polish_lands_within_millimetres_and_rescues_points():
     base = R.solve_release_batch(targets, ETA, config=paper)
     assert bool(np.all(ours.feasible))
     for i, target in enumerate(targets):
-        err = check_state(jax.tree.map(lambda a: a[i], ours), target)
+        err = check_state(_at(ours, i), target)
         assert err <= 0.01, err  # accurate_tol = 5 mm, or the best within ``patience``
     assert np.all(np.where(base.feasible, base.landing_error, np.inf)
                   >= np.asarray(ours.landing_error))
@@ -305,7 +310,7 @@ def test_loop_and_vmap_batches_agree():
     assert np.all(np.abs(np.asarray(a.iterations) - np.asarray(b.iterations)) <= 2)
     for out in (a, b):
         for i in (0, 1):
-            assert check_state(jax.tree.map(lambda v: v[i], out), targets[i]) <= 0.01
+            assert check_state(_at(out, i), targets[i]) <= 0.01
     with pytest.raises(ValueError, match="method"):
         R.solve_release_batch(targets, ETA, method="pmap")
 
@@ -366,3 +371,32 @@ def test_float64_solve_matches_the_checks(x64):
     assert out.q.dtype == np.float64 and out.velocity.dtype == np.float64
     assert bool(out.feasible), R.status_message(out.status)
     assert check_state(out, target) <= 0.01
+
+
+def test_release_speed_is_the_minimum_where_the_limits_allow_it():
+    """Eq. 18 from above: where the minimum-speed velocity from the returned release point is
+    within the robot's reach (the top-level QP attains it, no joint at its velocity limit),
+    the release speed is within 2% of that minimum (scipy-free: shooting's exact Newton)."""
+    from jaxtoss.flight import shooting
+    from jaxtoss.robot import dual_grasp_kinematics
+
+    targets = np.array([[0.51, -0.052, 0.044], [0.521, 0.044, -0.004], [0.596, -0.129, -0.022],
+                        [0.557, -0.147, 0.039], [0.613, -0.028, -0.025], [0.608, 0.066, -0.06]])
+    out = R.solve_release_batch(targets, ETA)
+    dq_max = jnp.asarray(ROBOT.dq_max, jnp.float32)
+    attained = 0
+    for i, target in enumerate(targets):
+        assert bool(out.feasible[i])
+        least = shooting.min_speed_release(target - np.asarray(out.position[i]), ETA)
+        gk = dual_grasp_kinematics(ROBOT, jnp.asarray(out.q[i]))
+        basis = R._grasp_basis(closure.relative_jacobian(gk.tools, WIDTH))
+        dq, v, ok = R._top_level(gk, basis, jnp.asarray(least.velocity, jnp.float32), CFG,
+                                 dq_max, "jax")
+        free = (bool(ok) and float(jnp.linalg.norm(v - least.velocity)) < 5e-3
+                and float(jnp.max(jnp.abs(dq) / dq_max)) < 0.999)
+        speed = float(np.linalg.norm(out.velocity[i]))
+        assert speed >= 0.97 * float(least.speed)  # a lower bound holds everywhere
+        if free:
+            attained += 1
+            assert speed <= 1.02 * float(least.speed), (target, speed, float(least.speed))
+    assert attained >= 3  # the test exercises the claim

@@ -98,8 +98,8 @@ def test_jacobian_matches_autodiff(model, x64):
                             (arm.tool_pose, arm.tool_jacobian)):
         for q in random_q(np.random.default_rng(2), arm, 5):
             q = jnp.asarray(q)
-            dp = jax.jacfwd(lambda x: fn_pose(x)[1])(q)  # (3, 7)
-            dr = jax.jacfwd(lambda x: fn_pose(x)[0])(q)  # (3, 3, 7)
+            dp = jax.jacfwd(lambda x, f=fn_pose: f(x)[1])(q)  # (3, 7)
+            dr = jax.jacfwd(lambda x, f=fn_pose: f(x)[0])(q)  # (3, 3, 7)
             r = fn_pose(q)[0]
             omega = jnp.einsum("ijk,lj->kil", dr, r)  # dR/dq_k R^T = skew(w_k)
             w = jnp.stack([omega[:, 2, 1], omega[:, 0, 2], omega[:, 1, 0]], axis=0)
@@ -112,7 +112,9 @@ def test_jacobian_matches_autodiff(model, x64):
 def test_dtype_follows_input():
     arm = make_arm("iiwa14")
     r, p = arm.tool_pose(np.zeros(7, np.float32))
-    assert r.dtype == p.dtype == arm.tool_jacobian(np.zeros(7)).dtype == jnp.float32
+    assert r.dtype == p.dtype == jnp.float32
+    # float64 numpy input: the default float (float32, or float64 under --x64)
+    assert arm.tool_jacobian(np.zeros(7)).dtype == jnp.result_type(float)
     with jax.enable_x64(True):
         assert arm.tool_jacobian(np.zeros(7)).dtype == jnp.float64
         assert arm.tool_jacobian(jnp.zeros(7, jnp.float32)).dtype == jnp.float32
@@ -286,14 +288,34 @@ def test_scene_arms_equal_default_and_config_swaps():
     np.testing.assert_allclose(swapped.left.base_position, [0, 0.51, 0])
 
 
-def test_config_file_matches_default():
-    import yaml
+def test_robot_config_is_the_one_source_of_the_layout():
+    import dataclasses
 
-    from jaxtoss.resources import config_dir
+    from omegaconf import OmegaConf
 
-    cfg = yaml.safe_load((config_dir() / "robot" / "default.yaml").read_text())
-    for a, b in zip(DualArm.from_config(cfg).arms, DualArm.default().arms):
+    from jaxtoss import config
+    from jaxtoss.robot import DEFAULT_BASE_POSITIONS, DEFAULT_TOOL_LENGTH, RobotConfig
+
+    cfg = RobotConfig()
+    assert hash(cfg) and [f.name for f in dataclasses.fields(cfg)] == [
+        "left", "right", "base_positions", "tool_length"]  # the keys of the Hydra group
+    for a, b in zip(DualArm.from_config(cfg).arms, DualArm.default().arms, strict=True):
         assert_arms_equal(a, b)
+    assert cfg.base_positions == DEFAULT_BASE_POSITIONS and cfg.tool_length == DEFAULT_TOOL_LENGTH
+    # A Hydra node of the structured config (lists, not tuples), with an override merged in.
+    node = OmegaConf.merge(OmegaConf.structured(config.schema(RobotConfig)),
+                           OmegaConf.from_dotlist(["base_positions=[[0,0.6,0],[0,-0.6,0]]",
+                                                  "tool_length=0.2"]))
+    robot = DualArm.from_config(node)
+    np.testing.assert_allclose(robot.left.base_position, [0, 0.6, 0])
+    np.testing.assert_allclose([float(a.tool_length) for a in robot.arms], [0.2, 0.2])
+    built = config.build(RobotConfig, node, where="robot")
+    assert built.base_positions == ((0.0, 0.6, 0.0), (0.0, -0.6, 0.0))
+    for bad, name in (({"left": "ur5"}, "left"), ({"base_positions": [[0, 0, 0]]},
+                                                    "base_positions"),
+                      ({"tool_length": -1.0}, "tool_length"), ({"arm": "iiwa7"}, "arm")):
+        with pytest.raises(ValueError, match=name):
+            DualArm.from_config(bad)
 
 
 def test_scene_layout_and_mjx():

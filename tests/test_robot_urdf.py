@@ -1,4 +1,10 @@
-"""jaxtoss.robot URDF loader and kinematics against pytorch-kinematics (the ``urdf`` extra)."""
+"""jaxtoss.robot URDF loader and kinematics against pytorch-kinematics (the ``urdf`` extra).
+
+Skipped only where the extra is not installed; an installed but broken torch or
+pytorch-kinematics fails the import here instead of being skipped.
+"""
+
+import importlib.util
 
 import jax
 import jax.numpy as jnp
@@ -8,8 +14,13 @@ import pytest
 from jaxtoss.resources import asset_path
 from jaxtoss.robot import ARM_MODELS, load_arm_mjcf, load_arm_urdf, make_arm
 
-torch = pytest.importorskip("torch")
-pk = pytest.importorskip("pytorch_kinematics")
+if importlib.util.find_spec("torch") is None or importlib.util.find_spec(
+        "pytorch_kinematics") is None:
+    pytest.skip("the urdf extra (torch, pytorch-kinematics) is not installed",
+                allow_module_level=True)
+
+import pytorch_kinematics as pk  # noqa: E402
+import torch  # noqa: E402
 
 MODELS = sorted(ARM_MODELS)
 

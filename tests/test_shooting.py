@@ -5,8 +5,8 @@ import math
 import jax
 import numpy as np
 import pytest
-
 import scipy_reference as ref
+
 from jaxtoss.flight import projectile as P
 from jaxtoss.flight import shooting as S
 
@@ -98,10 +98,20 @@ def test_bad_inputs_get_status_not_nan():
     x = np.array([[1.0, 0, 0.2], [np.nan, 0, 0], [0.0, 0.0, 1.0], [2.4, 0.0, 0.6], [1.0, 0, 0]],
                  np.float32)
     eta = np.array([0.1, 0.1, 0.1, 0.3, -0.1], np.float32)
-    out = jax.jit(lambda x, e: S.min_speed_release(x, e, max_speed=6.0))(x, eta)
+    slow = S.ShootingConfig(max_speed=6.0)
+    out = jax.jit(lambda x, e: S.min_speed_release(x, e, config=slow))(x, eta)
     # ok; NaN input; straight above; needs more than 6 m/s; negative eta.
     np.testing.assert_array_equal(out.converged, [True, False, False, False, False])
-    assert np.all(np.isnan(out.velocity[1:])) and np.all(np.isfinite(out.velocity[0]))
+    # Not reachable: inf velocity, speed and time, never NaN; the angle is a 0 placeholder.
+    assert np.all(np.isfinite(out.velocity[0])) and np.isfinite(out.flight_time[0])
+    for field in ("velocity", "speed", "flight_time"):
+        assert np.all(np.isposinf(np.asarray(getattr(out, field))[1:])), field
+    np.testing.assert_array_equal(out.angle[1:], 0.0)
+    assert not any(np.any(np.isnan(np.asarray(a))) for a in out)
+    # The landing error is inf for invalid input and the measured miss of a verified solve:
+    # the fast point (needs more than 6 m/s) was solved and lands on target, yet is refused.
+    assert np.all(np.isposinf(np.asarray(out.landing_error)[[1, 2, 4]]))
+    assert float(out.landing_error[3]) < 1e-3
     # Eager: the same inputs raise, naming the argument; unreachable is a status, not an error.
     with pytest.raises(ValueError, match="relative_landing"):
         S.min_speed_release(np.zeros((3, 2)), 0.1)
@@ -109,4 +119,160 @@ def test_bad_inputs_get_status_not_nan():
         S.min_speed_release(x[1], 0.1)
     with pytest.raises(ValueError, match="eta"):
         S.min_speed_release(x[0], -0.1)
-    assert not bool(S.min_speed_release(x[3], 0.3, max_speed=6.0).converged)
+    assert not bool(S.min_speed_release(x[3], 0.3, config=slow).converged)
+    assert np.isposinf(S.ballistic_min_speed(np.array([0.0, 0.0, 1.0])).speed)
+
+
+def test_iteration_limit_and_settings_checks():
+    x, eta = domain_points(8, seed=7)
+    few = S.min_speed_release(x.astype(np.float32), eta.astype(np.float32),
+                              config=S.ShootingConfig(max_iterations=2))
+    assert int(np.max(few.iterations)) <= 2 and not bool(np.all(few.converged))
+    for bad, name in (({"max_iterations": 0}, "max_iterations"),
+                      ({"max_speed": -1.0}, "max_speed"), ({"landing_tol": np.nan}, "landing_tol"),
+                      ({"step": 0.1, "max_time": 0.05}, "max_time")):
+        with pytest.raises(ValueError, match=name):
+            S.ShootingConfig(**bad)
+    with pytest.raises(ValueError, match="angle_grid"):
+        S.TwoStageConfig(angle_grid=1)
+    assert hash(S.ShootingConfig(max_speed=6)) == hash(S.ShootingConfig(max_speed=6.0))
+
+
+def test_golden_section_max_finds_the_maximum(x64):
+    def f(t):
+        return -((t - 0.3) ** 2) + 2.0
+
+    t, value = S.golden_section_max(f, 0.0, 1.0, 60)
+    # Comparisons of f stall where f is flat to round-off: |t - t*| ~ sqrt(eps).
+    assert abs(float(t) - 0.3) < 1e-7 and abs(float(value) - 2.0) < 1e-12
+    # Batched with jax.vmap over brackets, one of them not containing the peak (-> its end).
+    ts, _ = jax.vmap(lambda lo, hi: S.golden_section_max(f, lo, hi, 60))(
+        np.array([0.0, 0.5]), np.array([1.0, 2.0]))
+    np.testing.assert_allclose(ts, [0.3, 0.5], atol=1e-7)
+
+
+def test_sample_sector_covers_the_sector_from_a_key():
+    lo, hi, half = 0.05, 2.5, 5 * np.pi / 12
+    n = 20000
+    x = np.asarray(S.sample_sector(jax.random.key(0), n, (lo, hi), half), float)
+    rho = np.linalg.norm(x, axis=-1)
+    cos_a = x[:, 0] / rho
+    assert x.shape == (n, 3) and rho.min() >= lo * (1 - 1e-6) and rho.max() <= hi * (1 + 1e-6)
+    assert cos_a.min() >= np.cos(half) - 1e-6
+    # Uniform in reach, uniform on the cap (mean of cos), symmetric about +x.
+    assert abs(rho.mean() - 0.5 * (lo + hi)) < 4 * (hi - lo) / np.sqrt(12 * n)
+    assert abs(cos_a.mean() - 0.5 * (1 + np.cos(half))) < 0.01
+    assert abs(x[:, 1].mean()) < 0.02 and abs(x[:, 2].mean()) < 0.02
+    # Uniform in volume: rho^3 uniform in [lo^3, hi^3].
+    v = np.linalg.norm(np.asarray(S.sample_sector(jax.random.key(1), n, (lo, hi), half,
+                                                  radial="volume"), float), axis=-1) ** 3
+    assert abs(v.mean() - 0.5 * (lo**3 + hi**3)) < 4 * (hi**3 - lo**3) / np.sqrt(12 * n)
+    # The key decides: same key, same points; another key, other points.
+    again = np.asarray(S.sample_sector(jax.random.key(0), n, (lo, hi), half), float)
+    np.testing.assert_array_equal(again, x)
+    assert not np.allclose(np.asarray(S.sample_sector(jax.random.key(2), 4, (lo, hi), half)),
+                           x[:4])
+    with pytest.raises(ValueError, match="radial"):
+        S.sample_sector(jax.random.key(0), 4, (lo, hi), half, radial="cube")
+    with pytest.raises(ValueError, match="reach"):
+        S.sample_sector(jax.random.key(0), 4, (hi, lo), half)
+
+
+# ---- the shooting dataset (jaxtoss.flight.dataset) ------------------------------------------
+
+
+def _tiny_dataset(n=5, etas=(0.0, 0.3)):
+    from jaxtoss.flight import dataset as D
+
+    x, _ = domain_points(n, seed=8)
+    x = x.astype(np.float32)
+    parts = [D.solve_part(x, e, chunk_size=3) for e in etas]  # two chunks per eta
+    return D, x, parts
+
+
+def test_dataset_round_trip_parts_and_rows(tmp_path):
+    D, x, parts = _tiny_dataset()
+    # The solutions are min_speed_release's, chunking or not.
+    whole = S.min_speed_release(x, np.full(len(x), 0.3, np.float32))
+    np.testing.assert_allclose(parts[1]["velocity"], whole.velocity, rtol=1e-6)
+    domain = D.Domain(eta_range=(0.0, 0.3))
+    ds = D.merge(x, [0.0, 0.3], parts, domain=domain, config="n_positions: 5\n")
+    path = D.write(tmp_path / "ds", ds)
+    assert path.name == "ds.npz" and not list(tmp_path.glob("*.tmp"))
+    back = D.read(path)
+    assert back.domain == domain and back.config == "n_positions: 5\n"
+    for field in ("positions", "eta", *D.FIELDS):
+        np.testing.assert_array_equal(getattr(back, field), getattr(ds, field))
+    xs, es, vs = D.converged_rows(back, index=[1, 3])
+    assert xs.shape == (4, 3) and xs.dtype == np.float32
+    np.testing.assert_allclose(es, [0.0, 0.0, 0.3, 0.3], rtol=1e-7)
+    np.testing.assert_array_equal(vs[2:], back.velocity[1, [1, 3]])
+    # Parts: reused only by the same eta, configuration and size.
+    tag = D.config_tag("n_positions: 5\n")
+    part = D.write_part(D.part_path(tmp_path, 1, tag), 0.3, tag, parts[1])
+    got = D.read_part(part, eta=0.3, tag=tag, n_positions=5)
+    np.testing.assert_array_equal(got["speed"], parts[1]["speed"])
+    for kw, what in (({"eta": 0.2, "tag": tag, "n_positions": 5}, "eta"),
+                     ({"eta": 0.3, "tag": "other", "n_positions": 5}, "tag"),
+                     ({"eta": 0.3, "tag": tag, "n_positions": 6}, "n_positions")):
+        with pytest.raises(ValueError, match=f"{part.name}.*{what}"):
+            D.read_part(part, **kw)
+
+
+def test_dataset_errors_name_the_file_and_the_array(tmp_path):
+    D, x, parts = _tiny_dataset(n=4, etas=(0.1,))
+    ds = D.merge(x, [0.1], parts)
+    good = D.write(tmp_path / "good.npz", ds)
+    with np.load(good) as f:
+        arrays = {k: f[k] for k in f.files}
+    bad_velocity = arrays["velocity"].copy()
+    bad_velocity[0, 0, 0] = np.nan  # a converged row
+    cases = {
+        "short": ({**arrays, "speed": arrays["speed"][:, :3]}, "speed has shape"),
+        "nan": ({**arrays, "velocity": bad_velocity}, "velocity has non-finite"),
+        "flags": ({**arrays, "converged": arrays["converged"].astype(float)}, "converged"),
+        "meta": ({**arrays, "meta": np.asarray('{"format": "other"}')}, "format"),
+        "eta": ({**arrays, "eta": -arrays["eta"]}, "eta must be >= 0"),
+    }
+    for name, (content, message) in cases.items():
+        p = tmp_path / f"{name}.npz"
+        np.savez(p, **content)
+        with pytest.raises(ValueError, match=message) as err:
+            D.read(p)
+        assert str(p) in str(err.value)
+    missing = tmp_path / "missing.npz"
+    np.savez(missing, **{k: v for k, v in arrays.items() if k != "angle"})
+    with pytest.raises(ValueError, match="missing key"):
+        D.read(missing)
+    with pytest.raises(FileNotFoundError):
+        D.read(tmp_path / "nope.npz")
+    # Files written before the meta entry: read, the domain from the app's YAML.
+    legacy = tmp_path / "legacy.npz"
+    yaml_text = "reach: [0.1, 2.0]\ncone_half_angle: 1.0\nradial_sampling: volume\n"
+    np.savez(legacy, **{**{k: v for k, v in arrays.items() if k != "meta"},
+                        "config": np.asarray(yaml_text)})
+    old = D.read(legacy)
+    assert old.domain == D.Domain(reach=(0.1, 2.0), cone_half_angle=1.0,
+                                  eta_range=(0.1, 0.1), radial="volume")
+
+
+def test_dataset_settings_reach_hydra_from_the_code():
+    """Groups "shooting" and "domain" are ShootingConfig and Domain (no YAML copy)."""
+    from hydra import compose, initialize_config_module
+
+    from jaxtoss import config
+    from jaxtoss.flight import dataset as D
+
+    config.register()
+    with initialize_config_module("jaxtoss.configs", version_base="1.3"):
+        plain = compose("dataset")
+        tuned = compose("dataset", overrides=["shooting.max_speed=12", "domain.reach=[0.1,2.0]"])
+        with pytest.raises(Exception, match="iterations"):
+            compose("dataset", overrides=["shooting.iterations=5"])  # the old spelling
+    assert config.build(S.ShootingConfig, plain.shooting) == S.ShootingConfig()
+    assert config.build(D.Domain, plain.domain) == D.Domain()
+    assert config.build(S.ShootingConfig, tuned.shooting).max_speed == 12.0
+    assert config.build(D.Domain, tuned.domain).reach == (0.1, 2.0)
+    with pytest.raises(ValueError, match="domain: radial"):
+        config.build(D.Domain, {**plain.domain, "radial": "cube"}, where="domain")
+    np.testing.assert_allclose(D.Domain().etas(3), [0.0, 0.15, 0.3])

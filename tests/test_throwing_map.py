@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from jaxtoss.flight import projectile, shooting
-
 from jaxtoss.learning import mixture
 from jaxtoss.learning import throwing_map as T
 from jaxtoss.resources import asset_path
@@ -41,8 +40,9 @@ def solved():
     out = shooting.min_speed_release(x_all, e_all)
     assert bool(np.all(out.converged))
     v = np.asarray(out.velocity)
-    return dict(x_test=x_test, e_test=e_test, v_test=v[:200], x_hi=x_hi, e_hi=e_all[200:201],
-                v_hi=v[200:201], x_tr=x_all[201:], e_tr=e_all[201:], v_tr=v[201:])
+    return {"x_test": x_test, "e_test": e_test, "v_test": v[:200], "x_hi": x_hi,
+            "e_hi": e_all[200:201], "v_hi": v[200:201], "x_tr": x_all[201:], "e_tr": e_all[201:],
+            "v_tr": v[201:]}
 
 
 @pytest.fixture(scope="module")
@@ -128,8 +128,12 @@ def test_jacobian_closed_form_chain_and_autodiff(parameterisation, x64):
     np.testing.assert_allclose(jac, auto, rtol=1e-9, atol=1e-9)
     # 2. by hand: features -> standardise -> mixture's closed-form GMR Jacobian (Eq. 44-51)
     #    -> unstandardise -> velocity.
-    f = lambda x, e: T._features_one(parameterisation, x, e)  # noqa: E731
-    dec = lambda x, y: T._decode_one(parameterisation, x, y)  # noqa: E731
+    def f(x, e):
+        return T._features_one(parameterisation, x, e)
+
+    def dec(x, y):
+        return T._decode_one(parameterisation, x, y)
+
     feats = np.asarray(jax.vmap(f)(x, e))
     jf = np.asarray(jax.vmap(jax.jacfwd(f))(x, e))
     zin = (feats - np.asarray(tm.in_loc)) / np.asarray(tm.in_scale)
@@ -199,7 +203,8 @@ def test_refine_lands_within_1mm(shipped, solved):
     starts = np.concatenate([v0[:32], v_bad[32:], v_hi])
     _, d_start = T.landing_errors(xs, es, starts)
     assert np.median(d_start[32:]) > 5e-3 and not np.isfinite(d_start[-1])
-    res = jax.jit(T.refine, static_argnames=("iterations",))(xs, es, starts, iterations=4)
+    res = jax.jit(T.refine, static_argnames=("max_iterations",))(xs, es, starts,
+                                                                 max_iterations=4)
     lnd = projectile.landing(np.zeros(3, np.float32), res.velocity, es, xs[:, 2])
     d = np.linalg.norm(np.asarray(lnd.position) - xs, axis=-1)
     assert bool(np.all(res.converged))
@@ -207,6 +212,25 @@ def test_refine_lands_within_1mm(shipped, solved):
     np.testing.assert_allclose(res.landing_error, d, atol=1e-6)
     # The correction is small: the refined predictions stay near the exact solutions.
     assert np.max(np.linalg.norm(np.asarray(res.velocity[:32]) - v[:32], axis=-1)) < 0.05
+
+
+def test_refine_budget_and_early_stop(shipped, solved):
+    x, e = solved["x_test"][:8], solved["e_test"][:8]
+    v0 = np.asarray(shipped.predict(x, e)) * 1.02
+    # No budget: the start comes back, with its own landing error.
+    same = T.refine(x, e, v0, max_iterations=0)
+    np.testing.assert_array_equal(same.velocity, v0)
+    np.testing.assert_allclose(same.landing_error, T.landing_errors(x, e, v0)[1], rtol=1e-5,
+                               atol=1e-6)
+    # A loose tolerance the starts already meet: nothing to do, nothing changes.
+    loose = T.refine(x, e, v0, tol=10.0)
+    assert bool(np.all(loose.converged))
+    np.testing.assert_array_equal(loose.velocity, v0)
+    # Broadcasting: one target, three starting velocities.
+    three = T.refine(x[0], e[0], v0[0] * np.array([[1.0], [1.01], [0.99]], np.float32))
+    assert three.velocity.shape == (3, 3) and three.landing_error.shape == (3,)
+    with pytest.raises(ValueError, match="max_iterations"):
+        T.refine(x, e, v0, max_iterations=-1)
 
 
 # ---- domain and errors ----------------------------------------------------------------------
@@ -225,13 +249,32 @@ def test_in_domain_flags(shipped):
     np.testing.assert_array_equal(shipped.in_domain(pts, eta), expect)
     v, ok = jax.jit(shipped.query)(pts, eta)
     np.testing.assert_array_equal(ok, expect)
-    assert np.all(np.isfinite(v[:5])) and np.all(np.isnan(v[5]))
+    # Out of the domain: the (finite) extrapolation; non-finite input: inf, never NaN.
+    assert np.all(np.isfinite(v[:5])) and np.all(np.isposinf(v[5]))
     _, ok = shipped.query(pts[:1], np.array([e_hi + 0.05], np.float32))
     assert not bool(ok[0])
     _, ok = shipped.query(pts[:1], np.array([-0.01], np.float32))
     assert not bool(ok[0])
     _, ok = shipped.query(pts[:1], np.array([np.inf], np.float32))
     assert not bool(ok[0])
+
+
+def test_eta_range_check(shipped):
+    lo, hi = shipped.eta_range
+    tol = T.DOMAIN_TOL * max(1.0, abs(hi))
+    eta = np.array([lo, hi, hi + 0.5 * tol, hi + 3 * tol, lo - 3 * tol, np.nan, np.inf])
+    np.testing.assert_array_equal(shipped.eta_in_range(eta),
+                                  [True, True, True, False, False, False, False])
+    assert bool(jax.jit(shipped.eta_in_range)(0.5 * (lo + hi)))
+    shipped.check_eta(np.array([lo, hi]))
+    with pytest.raises(ValueError, match="eta: values must lie in the trained range"):
+        shipped.check_eta(hi + 3 * tol)
+    with pytest.raises(ValueError, match="eta.*non-finite"):
+        shipped.check_eta(np.nan)
+    # in_domain and the eager checks use the same rule.
+    good = np.array([1.0, 0.1, 0.2], np.float32)
+    np.testing.assert_array_equal(shipped.in_domain(good, eta.astype(np.float32)),
+                                  shipped.eta_in_range(eta.astype(np.float32)))
 
 
 def test_eager_errors_name_the_argument(shipped):
@@ -327,3 +370,78 @@ def test_tiny_training_all_parameterisations(solved, tiny):
         assert m["velocity_rmse"] < 0.2 * other
     with pytest.raises(ValueError, match="parameterisation"):
         T.train(x, e, v, jax.random.key(0), parameterisation="polar")
+
+
+# ---- the training app's figures -------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def app():
+    """experiments/train_throwing_map.py as a module (it imports experiments/_common.py)."""
+    import importlib.util
+    import pathlib
+    import sys
+
+    root = pathlib.Path(__file__).resolve().parents[1] / "experiments"
+    sys.path.insert(0, str(root))
+    try:
+        spec = importlib.util.spec_from_file_location("train_throwing_map",
+                                                      root / "train_throwing_map.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(str(root))
+    return module
+
+
+def _by_gid(ax, gid):
+    return [a for a in (*ax.get_lines(), *ax.patches, *ax.collections) if a.get_gid() == gid]
+
+
+def test_figures_draw_what_the_library_computes(app, tiny, solved, tmp_path):
+    x, e, v = solved["x_test"], solved["e_test"], solved["v_test"]
+    rows = (x, e, v)
+    pred = T.predict_chunked(tiny, x, e)
+    err, dist = T.landing_errors(x, e, pred)
+    truth = T.landing_errors(x, e, v)
+    # Fig. 7: the histograms count exactly the velocity errors of the predictions.
+    fig = app.fig7(pred, v)
+    for i, ax in enumerate(fig.axes[:3]):
+        bars = _by_gid(ax, f"error {'xyz'[i]}")
+        counts, _ = np.histogram(pred[:, i] - v[:, i], bins=app.HIST_BINS)
+        np.testing.assert_array_equal([b.get_height() for b in bars], counts)
+    # Fig. 8: the distribution drawn is that of the landing distances of the predictions.
+    fig = app.fig8((err, dist), truth)
+    (line,) = _by_gid(fig.axes[2], "GMR distance")
+    np.testing.assert_array_equal(line.get_xdata(), np.sort(dist))
+    np.testing.assert_allclose(line.get_ydata(), np.arange(1, len(dist) + 1) / len(dist))
+    # Fig. 5(b): the GMR curves are the map's speeds along z = 0, the dots the dataset's.
+    fig = app.fig5(tiny, rows, np.random.default_rng(0))
+    ax = fig.axes[-1]
+    etas = np.unique(e)
+    for eta in (etas[0], etas[len(etas) // 2], etas[-1]):
+        (gmr,) = _by_gid(ax, f"GMR {eta:.6g}")
+        q = np.stack([gmr.get_xdata(), 0 * gmr.get_xdata(), 0 * gmr.get_xdata()], -1)
+        np.testing.assert_allclose(gmr.get_ydata(),
+                                   np.linalg.norm(tiny.predict(q.astype(np.float32), eta), axis=-1),
+                                   rtol=1e-6)
+        (dots,) = _by_gid(ax, f"physics {eta:.6g}")
+        sel = (e == eta) & (np.abs(x[:, 2]) < app.FIG5_PLANE_BAND)
+        np.testing.assert_allclose(dots.get_ydata(), np.linalg.norm(v[sel], axis=-1))
+    # Fig. 9: the physics flights are the library's trajectories of the exact solutions and
+    # end on their targets (checked with projectile.landing, independent of the drawing).
+    fig = app.fig9(tiny, rows, np.random.default_rng(1))
+    ax = fig.axes[0]
+    drawn = [ln for ln in ax.get_lines() if str(ln.get_gid()).endswith("physics")]
+    assert len(drawn) == app.FIG9_TRAJECTORIES
+    for ln in drawn:
+        xs, ys, zs = ln.get_data_3d()
+        end = np.array([xs[-1], ys[-1], zs[-1]])
+        start_v = np.array([xs[1] - xs[0], ys[1] - ys[0], zs[1] - zs[0]])
+        assert np.linalg.norm(start_v) > 0
+        k = np.argmin(np.linalg.norm(x - end, axis=-1))  # the target it was aimed at
+        assert np.linalg.norm(end - x[k]) < 2e-3
+    paths = app.figures(tiny, rows, pred, (err, dist), truth, tmp_path)
+    assert [p.name for p in paths] == ["fig5_planar_parameters.png", "fig7_velocity_errors.png",
+                                       "fig8_landing_errors.png", "fig9_trajectories.png"]
+    assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in paths)

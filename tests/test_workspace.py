@@ -1,6 +1,7 @@
 """Tossable workspace (Sec. 5): sampling, resumable labelling, Eq. 30 against scipy, delta_toss,
-queries under jit/vmap, files, bad input, validation metrics."""
+queries under jit/vmap, the pytree, files, bad input, validation metrics."""
 
+import dataclasses
 import json
 
 import jax
@@ -9,11 +10,14 @@ import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
 
+from jaxtoss.flight.projectile import eta_of
 from jaxtoss.learning import mixture
-
 from jaxtoss.planning import release
 from jaxtoss.planning import workspace as W
-from jaxtoss.flight.projectile import eta_of
+
+
+def key(seed):
+    return jax.random.key(seed)
 
 
 def _scipy_likelihood(ws, x):
@@ -24,7 +28,7 @@ def _scipy_likelihood(ws, x):
 
 def _synthetic_labels(n=4000, seed=3):
     """Sector points labelled feasible inside two overlapping ellipsoids (a stand-in region)."""
-    x = W.sample_points(n, seed=seed)
+    x = W.sample_points(n, key=key(seed))
     a = np.sum(((x - [0.7, -0.1, 0.3]) / [0.35, 0.45, 0.4]) ** 2, axis=-1) < 1
     b = np.sum(((x - [0.55, 0.3, -0.2]) / [0.25, 0.25, 0.3]) ** 2, axis=-1) < 1
     return x, a | b
@@ -33,8 +37,8 @@ def _synthetic_labels(n=4000, seed=3):
 @pytest.fixture(scope="module")
 def fitted():
     x, feasible = _synthetic_labels()
-    ws, res = W.fit_workspace(x, feasible, n_components=(2, 4), n_init=1, pass_fraction=0.99,
-                              info={"run": "t"})
+    ws, res = W.fit_workspace(x, feasible, key=key(0), n_components=(2, 4),
+                              pass_fraction=0.99, info={"run": "t"})
     return ws, res, x, feasible
 
 
@@ -44,7 +48,7 @@ def test_box_eta_is_eq8_for_the_paper_box():
 
 
 def test_sample_points_fill_the_sector_and_are_prefix_stable():
-    x = W.sample_points(20000, seed=0, z_range=(None, None))
+    x = W.sample_points(20000, key=key(0), z_range=(None, None))
     rho = np.linalg.norm(x, axis=-1)
     assert x.shape == (20000, 3)
     assert rho.min() >= W.REACH[0] and rho.max() <= W.REACH[1]
@@ -53,15 +57,18 @@ def test_sample_points_fill_the_sector_and_are_prefix_stable():
     u = (rho**3 - W.REACH[0] ** 3) / (W.REACH[1] ** 3 - W.REACH[0] ** 3)
     assert abs(u.mean() - 0.5) < 0.01 and abs(np.mean(u < 0.25) - 0.25) < 0.015
     assert x[:, 2].min() < -1.2  # the paper's whole cone reaches below the floor
-    cut = W.sample_points(5000, seed=0)  # default: above the floor
+    cut = W.sample_points(5000, key=key(0))  # default: above the floor
     assert cut[:, 2].min() >= -0.75
-    np.testing.assert_array_equal(W.sample_points(10, seed=0), cut[:10])
-    np.testing.assert_array_equal(W.sample_points(2 * W.BLOCK + 7, seed=0)[:5000], cut)
-    assert not np.array_equal(W.sample_points(10, seed=1), cut[:10])
-    shifted = W.sample_points(10, seed=0, center=(0.0, 0.0, 1.0), z_range=(None, None))
+    np.testing.assert_array_equal(W.sample_points(10, key=key(0)), cut[:10])
+    np.testing.assert_array_equal(W.sample_points(2 * W.BLOCK + 7, key=key(0))[:5000], cut)
+    assert not np.array_equal(W.sample_points(10, key=key(1)), cut[:10])
+    shifted = W.sample_points(10, key=key(0), center=(0.0, 0.0, 1.0), z_range=(None, None))
     np.testing.assert_allclose(shifted - [0, 0, 1], x[:10])
+    np.testing.assert_array_equal(W.sample_points(10, key=jax.random.PRNGKey(0)), cut[:10])
     with pytest.raises(ValueError, match="z_range"):
-        W.sample_points(10, z_range=(2.0, None))
+        W.sample_points(10, key=key(0), z_range=(2.0, None))
+    with pytest.raises(TypeError, match="key"):
+        W.sample_points(10, key=0)  # an int seed is refused: randomness enters as a key
 
 
 def test_likelihood_matches_scipy_mixture(fitted):
@@ -79,7 +86,7 @@ def test_likelihood_matches_scipy_mixture(fitted):
 
 def test_float64_likelihood_matches_scipy_tightly(x64):
     x, feasible = _synthetic_labels(1500, seed=4)
-    ws, _ = W.fit_workspace(x, feasible, n_components=2, n_init=1)
+    ws, _ = W.fit_workspace(x, feasible, key=key(0), n_components=2)
     assert ws.dtype == jnp.float64 and ws.threshold.dtype == jnp.float64
     out = ws.likelihood(x[:300])
     assert out.dtype == jnp.float64
@@ -119,7 +126,7 @@ def test_threshold_for_is_the_largest_99_percent_value():
 
 def test_is_tossable_jit_eager_vmap_agree(fitted):
     ws = fitted[0]
-    x = W.sample_points(240, seed=9).reshape(4, 60, 3)
+    x = W.sample_points(240, key=key(9)).reshape(4, 60, 3)
     eager = np.asarray(ws.is_tossable(x))
     assert eager.shape == (4, 60) and eager.any() and not eager.all()
     jitted = jax.jit(lambda w, p: w.is_tossable(p))
@@ -133,10 +140,44 @@ def test_is_tossable_jit_eager_vmap_agree(fitted):
     # The same shapes do not recompile; a workspace with other values but the same
     # structure does not either.
     before = jitted._cache_size()
-    jitted(ws._replace(threshold=ws.threshold * 2), x)
+    jitted(ws.replace(threshold=ws.threshold * 2), x)
     assert jitted._cache_size() == before
     lik = np.asarray(jax.jit(lambda w, p: w.likelihood(p))(ws, x))
     np.testing.assert_array_equal(eager, lik >= float(ws.threshold) * (1 - 1e-6))
+
+
+def test_workspace_is_a_registered_dataclass_pytree(fitted):
+    ws = fitted[0]
+    assert dataclasses.is_dataclass(ws) and not isinstance(ws, tuple)
+    leaves, treedef = jax.tree.flatten(ws)
+    assert len(leaves) == len(jax.tree.leaves(ws.gmm)) + len(jax.tree.leaves(ws.factors)) + 2
+    assert not any(isinstance(a, str) for a in leaves)  # info_json is static metadata
+    back = jax.tree.unflatten(treedef, leaves)
+    assert back.info == ws.info and isinstance(back, W.TossableWorkspace)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        ws.threshold = 1.0
+    x = np.array([[0.7, -0.1, 0.3], [0.55, 0.3, -0.2], [3.0, 0.0, 0.0]])
+    eager = np.asarray(ws.log_likelihood(x))
+    # jit argument, closed-over constant, vmap over points and over a stack of workspaces.
+    as_arg = jax.jit(lambda w, p: w.log_likelihood(p))(ws, x)
+    closed = jax.jit(lambda p: ws.log_likelihood(p))(x)
+    np.testing.assert_allclose(as_arg, eager, rtol=1e-6)
+    np.testing.assert_allclose(closed, eager, rtol=1e-6)
+    per_point = jax.vmap(lambda w, p: w.log_likelihood(p), in_axes=(None, 0))(ws, x)
+    np.testing.assert_allclose(per_point, eager, rtol=1e-6)
+    stacked = jax.tree.map(lambda a, b: jnp.stack([a, b]), ws,
+                           ws.replace(threshold=ws.threshold * 1e6))
+    flags = jax.vmap(lambda w: w.is_tossable(x))(stacked)
+    assert flags.shape == (2, 3)
+    np.testing.assert_array_equal(flags[0], np.asarray(ws.is_tossable(x)))
+    assert not np.asarray(flags[1]).any()  # an unreachable threshold
+    # Other metadata is another static structure: another compilation, the same values.
+    other = ws.replace(info={"note": "other"})
+    assert other.info == {"note": "other"} and other.n_components == ws.n_components
+    np.testing.assert_array_equal(np.asarray(other.log_likelihood(x)), eager)
+    cast = ws.astype(jnp.float32)
+    assert cast.dtype == jnp.float32 and cast.threshold.dtype == jnp.float32
+    assert cast.info_json == ws.info_json
 
 
 def test_non_finite_input_is_not_tossable_never_nan(fitted):
@@ -158,10 +199,23 @@ def test_non_finite_input_is_not_tossable_never_nan(fitted):
         ws.is_tossable("abc")
 
 
-def test_save_load_round_trip(fitted, tmp_path):
+def test_save_load_round_trip(fitted, tmp_path, monkeypatch):
     ws = fitted[0]
     path = ws.save(tmp_path / "ws")
     assert path.name == "ws.npz"
+    # The write is atomic: a save that fails half way leaves the previous file intact.
+    before = path.read_bytes()
+
+    def broken(f, **arrays):
+        f.write(b"PK partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(np, "savez", broken)
+    with pytest.raises(OSError, match="disk full"):
+        ws.replace(info={"x": 1}).save(path)
+    monkeypatch.undo()
+    assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == [
+        "ws.npz"]
     back = W.TossableWorkspace.load(path)
     for a, b in zip(jax.tree.leaves(ws), jax.tree.leaves(back), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
@@ -184,6 +238,10 @@ def test_missing_and_corrupt_files_raise_naming_the_file(fitted, tmp_path):
     good = ws.save(tmp_path / "good.npz")
     with np.load(good) as f:
         arrays = dict(f)
+    truncated = tmp_path / "truncated.npz"
+    truncated.write_bytes(good.read_bytes()[:100])  # a zip cut short
+    with pytest.raises(ValueError, match="truncated.npz"):
+        W.TossableWorkspace.load(truncated)
     for name, change in (("wrong_format", {"meta": np.asarray(json.dumps({"format": "x"}))}),
                          ("bad_threshold", {"threshold": np.asarray(-1.0)}),
                          ("bad_gmm", {"weights": np.asarray(ws.gmm.weights) * 2})):
@@ -200,6 +258,10 @@ def test_default_workspace_is_the_paper_box():
     ws.check_eta(W.BOX_ETA)
     with pytest.raises(ValueError, match="trained for eta"):
         ws.check_eta(0.1)
+    with pytest.raises(ValueError, match="eta"):
+        W.TossableWorkspace.from_gmm(ws.gmm, 1.0, -0.1)
+    with pytest.raises(ValueError, match="threshold"):
+        W.TossableWorkspace.from_gmm(ws.gmm, 0.0, W.BOX_ETA)
     # A point on the conveyor in front of the robot is tossable; one behind it is not.
     ok = np.asarray(ws.is_tossable(np.array([[0.6, 0.0, 0.25], [-1.0, 0.0, 0.25]])))
     assert ok.tolist() == [True, False]
@@ -222,7 +284,7 @@ class _StandIn:
 
 
 def test_label_resumes_from_chunk_files(tmp_path):
-    x = W.sample_points(10, seed=2)
+    x = W.sample_points(10, key=key(2))
     lines = []
     f = _StandIn()
     first = W.label(x, 0.5, chunk_size=4, out_dir=tmp_path, tag="a", labeller=f,
@@ -247,15 +309,19 @@ def test_label_resumes_from_chunk_files(tmp_path):
     # Another solver tag or another eta reuses nothing; a longer run reuses the prefix.
     W.label(x, 0.5, chunk_size=4, out_dir=tmp_path, tag="b", labeller=f, progress=None)
     assert f.calls == 8
-    longer = W.sample_points(14, seed=2)
+    longer = W.sample_points(14, key=key(2))
     W.label(longer, 0.5, chunk_size=4, out_dir=tmp_path, tag="a", labeller=f, progress=None)
     assert f.calls == 10  # two new chunks (8-11, 12-13); 0-3, 4-7 reused
 
 
 def test_labelled_set_split_and_files(tmp_path):
-    x = W.sample_points(50, seed=1)
-    data = W.split(W.label(x, 0.3, chunk_size=16, labeller=_StandIn(), progress=None), 0.2, 0)
+    x = W.sample_points(50, key=key(1))
+    labelled = W.label(x, 0.3, chunk_size=16, labeller=_StandIn(), progress=None)
+    data = W.split(labelled, 0.2, key=key(0))
     assert data.heldout.sum() == 10
+    np.testing.assert_array_equal(W.split(labelled, 0.2, key=key(0)).heldout, data.heldout)
+    assert not np.array_equal(W.split(labelled, 0.2, key=key(1)).heldout, data.heldout)
+    assert W.split(labelled, key=key(0)).heldout.sum() == round(W.HELDOUT_FRACTION * 50)
     path = W.save_labels(tmp_path / "labels", data, {"k": 1})
     back, info = W.load_labels(path)
     assert info == {"k": 1} and back.eta == 0.3
@@ -292,20 +358,142 @@ def test_evaluate_and_roc_against_counts_and_sklearn(fitted):
     assert (fpr[0], tpr[0], fpr[-1], tpr[-1]) == (0.0, 0.0, 1.0, 1.0)
     assert np.all(np.diff(fpr) >= 0) and np.all(np.diff(tpr) >= 0) and np.all(np.diff(thr) < 0)
     assert m["recall"] > 0.9 and m["auc"] > 0.95
+    # Ratios with nothing to count are None (JSON null), never NaN.
+    one_class = W.evaluate(ws, x[:50], np.zeros(50, bool))
+    assert one_class["recall"] is None and one_class["auc"] is None
+    far = W.evaluate(ws, np.full((4, 3), 5.0), np.array([True, False, True, False]))
+    assert far["precision"] is None and far["recall"] == 0.0
+    json.dumps(far, allow_nan=False)
 
 
-def test_config_file_matches_module_defaults():
-    import yaml
+def test_settings_classes_validate_and_reach_hydra():
+    from hydra import compose, initialize_config_module
 
-    from jaxtoss.resources import config_dir
+    from jaxtoss import config
 
-    cfg = yaml.safe_load((config_dir() / "workspace.yaml").read_text())
-    s = cfg["sampling"]
-    assert tuple(s["reach"]) == W.REACH and tuple(s["center"]) == W.CENTER
-    assert s["half_angle"] == pytest.approx(W.HALF_ANGLE, abs=1e-9)
-    assert tuple(s["z_range"]) == W.Z_RANGE
-    assert tuple(cfg["n_components"]) == W.N_COMPONENTS
-    assert cfg["pass_fraction"] == W.PASS_FRACTION and cfg["eta"] is None
-    o = cfg["object"]
-    assert o["air_density"] * o["drag_coefficient"] * o["size"] ** 2 / (2 * o["mass"]) == (
-        pytest.approx(W.BOX_ETA))
+    cfg = W.WorkspaceConfig()
+    assert cfg.sampling == W.SamplingConfig() and hash(cfg)
+    assert cfg.n_components == W.N_COMPONENTS and cfg.pass_fraction == W.PASS_FRACTION
+    with pytest.raises(ValueError, match="z_range"):
+        W.SamplingConfig(z_range=(2.0, None))
+    with pytest.raises(ValueError, match="reach"):
+        W.SamplingConfig(reach=(1.0, 0.5))
+    with pytest.raises(ValueError, match="pass_fraction"):
+        W.WorkspaceConfig(pass_fraction=1.5)
+    # The app's config is composed from the structured config: the YAML holds no sector.
+    config.register()
+    with initialize_config_module("jaxtoss.configs", version_base="1.3"):
+        app = compose("workspace", overrides=["workspace.sampling.z_range=[null,null]",
+                                              "workspace.n_components=[4,8]"])
+    built = config.build(W.WorkspaceConfig, app.workspace, where="workspace")
+    assert built.sampling.z_range == (None, None) and built.n_components == (4, 8)
+    assert built.sampling.reach == W.REACH and built.chunk_size == W.CHUNK_SIZE
+    assert "sampling" not in app and "pass_fraction" not in app
+
+
+# --------------------------------------------------------------------------------------------
+# The figures of experiments/make_workspace.py: what they draw is what the library computes.
+
+
+@pytest.fixture(scope="module")
+def app():
+    import importlib.util
+    import pathlib
+    import sys
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    sys.path.insert(0, str(root / "experiments"))  # the app imports experiments/_common.py
+    try:
+        spec = importlib.util.spec_from_file_location("make_workspace",
+                                                      root / "experiments" / "make_workspace.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(str(root / "experiments"))
+    return module
+
+
+@pytest.fixture(scope="module")
+def labelled(fitted):
+    ws, _, x, feasible = fitted
+    data = W.LabelledSet(points=x, eta=W.BOX_ETA, feasible=feasible,
+                         status=np.where(feasible, 0, 101).astype(np.int32),
+                         landing_error=np.zeros(len(x)), iterations=np.zeros(len(x), np.int32),
+                         heldout=np.zeros(len(x), bool), seconds=1.0)
+    return ws, W.split(data, 0.25, key=key(3))
+
+
+def _artist(ax, gid):
+    found = [a for a in ax.get_children() if a.get_gid() == gid]
+    assert len(found) == 1, gid
+    return found[0]
+
+
+def test_fig12_draws_the_labelled_samples(app, labelled):
+    _ws, data = labelled
+    fig, drawn = app.samples_figure(data, 500)
+    ax = fig.axes[0]
+    for name, mask in (("feasible", data.feasible[:500]), ("infeasible", ~data.feasible[:500])):
+        pts = np.stack(_artist(ax, name)._offsets3d, -1)
+        np.testing.assert_array_equal(pts, data.points[:500][mask])
+        np.testing.assert_array_equal(drawn[name], pts)
+
+
+def test_fig13_draws_the_marginal_mixture_of_scipy(app, labelled):
+    ws, data = labelled
+    fig, panels = app.contours_figure(ws, data)
+    g = [np.asarray(a, np.float64) for a in ws.gmm]
+    for panel, (top, bottom) in zip(panels, zip(fig.axes[0:3], fig.axes[3:6], strict=True),
+                                    strict=True):
+        a, b = panel["dims"]
+        grid = np.stack([panel["grid_a"], panel["grid_b"]], -1)
+        ref = sum(w * multivariate_normal(m[[a, b]], c[np.ix_([a, b], [a, b])]).pdf(grid)
+                  for w, m, c in zip(*g, strict=True))
+        np.testing.assert_allclose(panel["density"], ref, rtol=1e-4, atol=1e-6 * ref.max())
+        cs = _artist(bottom, f"density{a}{b}")
+        assert cs.levels[0] <= ref.min() and cs.levels[-1] >= ref.max()
+        assert cs.levels[-2] < ref.max()  # the levels span the density, not another one
+        pts = _artist(top, f"points{a}{b}").get_offsets()
+        np.testing.assert_array_equal(np.asarray(pts), data.points[data.feasible][:, [a, b]])
+
+
+def test_tray_plane_draws_eq30_and_delta(app, labelled):
+    ws, data = labelled
+    fig, drawn = app.tray_plane_figure(ws, data, 0.25)
+    ax = fig.axes[0]
+    grid = np.stack([drawn["grid_x"], drawn["grid_y"], np.full_like(drawn["grid_x"], 0.25)], -1)
+    ref = _scipy_likelihood(ws, grid.reshape(-1, 3)).reshape(grid.shape[:2])
+    np.testing.assert_allclose(drawn["likelihood"], ref, rtol=1e-4, atol=1e-7 * ref.max())
+    assert list(_artist(ax, "threshold").levels) == pytest.approx([float(ws.threshold)])
+    assert _artist(ax, "likelihood").levels[-1] >= ref.max()
+    np.testing.assert_array_equal(_artist(ax, "conveyor").get_xdata(), [app.CONVEYOR_X] * 2)
+    near = np.abs(data.points[:, 2] - 0.25) < app.TRAY_SLAB
+    np.testing.assert_array_equal(_artist(ax, "feasible").get_offsets(),
+                                  data.points[near & data.feasible, :2])
+
+
+def test_roc_figure_draws_sklearn_curve_and_the_operating_point(app, labelled, tmp_path):
+    from sklearn.metrics import roc_curve
+
+    ws, data = labelled
+    fig, _drawn = app.roc_figure(ws, data)
+    ax = fig.axes[0]
+    h = data.heldout
+    scores = np.log(_scipy_likelihood(ws, data.points[h]))
+    fpr, tpr, _ = roc_curve(data.feasible[h], scores, drop_intermediate=False)
+    curve = _artist(ax, "roc").get_xydata()
+    np.testing.assert_allclose(curve, np.stack([fpr, tpr], -1), atol=1e-12)
+    pred = np.exp(scores) >= float(ws.threshold)
+    y = data.feasible[h]
+    point = _artist(ax, "delta").get_xydata()[0]
+    assert point == pytest.approx([np.sum(pred & ~y) / np.sum(~y), np.sum(pred & y) / y.sum()],
+                                  abs=1.0 / h.sum())
+    # The app writes all four, through the shared save path.
+    from omegaconf import OmegaConf
+
+    fcfg = OmegaConf.create({"samples": "a.png", "contours": "b.png", "tray_plane": "c.png",
+                             "roc": "d.png", "n_samples": 100, "tray_z": 0.25})
+    written = app.figures(ws, data, fcfg, tmp_path, copy_to=tmp_path / "docs")
+    assert [p.name for p in written] == ["a.png", "b.png", "c.png", "d.png"]
+    assert sorted(p.name for p in (tmp_path / "docs").iterdir()) == ["a.png", "b.png", "c.png",
+                                                                     "d.png"]

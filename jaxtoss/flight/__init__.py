@@ -1,11 +1,14 @@
 """Stage 1, free flight: the tossed objects, flight under quadratic drag, minimum-speed shooting.
 
 Modules, one concept each: ``objects`` (``TossObject``: size, mass, drag; eta of Eq. 8),
-``projectile`` (free flight, Eq. 6-8: landing point, flight time, ``fit_eta``), ``shooting``
-(minimum-speed release velocities, Sec. 4.1.2, Eq. 12-13). Imports nothing of a later stage.
+``projectile`` (free flight, Eq. 6-8: landing point, flight time, ``fit_eta``; the one RK4
+step), ``shooting`` (minimum-speed release velocities, Sec. 4.1.2, Eq. 12-13; the one
+golden-section search), ``dataset`` (the shooting dataset the throwing map is trained on: its
+domain and file format). Imports nothing of a later stage.
 """
 
-from jaxtoss.flight import objects, projectile, shooting
+from jaxtoss.flight import dataset, objects, projectile, shooting
+from jaxtoss.flight.dataset import Domain, ShootingDataset
 from jaxtoss.flight.objects import OBJECTS, TossObject
 from jaxtoss.flight.projectile import (
     FitResult,
@@ -17,27 +20,38 @@ from jaxtoss.flight.projectile import (
     trajectory,
 )
 from jaxtoss.flight.shooting import (
+    ShootingConfig,
     ShootingResult,
+    TwoStageConfig,
     ballistic_min_speed,
+    golden_section_max,
     min_speed_release,
+    sample_sector,
     two_stage_release,
 )
 
 __all__ = [
-    "objects",
-    "projectile",
-    "shooting",
     "OBJECTS",
-    "TossObject",
+    "Domain",
     "FitResult",
     "Landing",
+    "ShootingConfig",
+    "ShootingDataset",
+    "ShootingResult",
+    "TossObject",
     "Trajectory",
+    "TwoStageConfig",
+    "ballistic_min_speed",
+    "dataset",
     "eta_of",
     "fit_eta",
+    "golden_section_max",
     "landing",
-    "trajectory",
-    "ShootingResult",
-    "ballistic_min_speed",
     "min_speed_release",
+    "objects",
+    "projectile",
+    "sample_sector",
+    "shooting",
+    "trajectory",
     "two_stage_release",
 ]

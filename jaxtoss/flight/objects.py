@@ -58,8 +58,9 @@ class TossObject:
         for field, low in (("mass", 0.0), ("drag_coefficient", None), ("air_density", None)):
             value = float(getattr(self, field))
             if not math.isfinite(value) or (value <= 0 if low is not None else value < 0):
-                raise ValueError(f"{field}: expected a {'positive' if low is not None else 'non-negative'}"
-                                 f" finite number, got {getattr(self, field)!r}")
+                kind = "positive" if low is not None else "non-negative"
+                raise ValueError(f"{field}: expected a {kind} finite number, got "
+                                 f"{getattr(self, field)!r}")
             object.__setattr__(self, field, value)
 
     @property

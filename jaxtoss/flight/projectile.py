@@ -13,12 +13,19 @@ the landing point and time with respect to every float input (release state, eta
 are the exact implicit-function derivatives of the discrete flight map (Eq. 8 integrated by RK4),
 including the dependence through the crossing time.
 
-Everything is a pure function of arrays, jit/vmap/grad compatible; public functions broadcast
-over leading batch dimensions by flattening and ``jax.vmap`` at the edge. The precision follows
-the inputs (float32 by default, float64 under ``jax_enable_x64``). Accuracy (tests in
-``tests/test_projectile.py``): with the default step of 20 ms the landing point is within 1e-5 m
-of scipy's DOP853 at rtol 1e-12 in float64 for speeds up to 8 m/s and eta up to 0.3 1/m; in
-float32 rounding limits it to about 1e-5 m.
+Layout (``docs/conventions.md``): ``flight_derivative``, ``rk4_step`` (the one RK4 step of the
+package) and ``first_crossing`` are single-instance kernels; ``landing`` and ``trajectory``
+broadcast over leading batch dimensions through ``jaxtoss._batching.broadcast_apply``;
+``fit_eta`` fits one recorded flight. Settings are keyword arguments whose defaults are the
+named constants below (``DEFAULT_STEP``, ``DEFAULT_MAX_TIME``, ...); the shooting solver's
+``jaxtoss.flight.shooting.ShootingConfig`` takes its ``step`` and ``max_time`` defaults from
+them, so no YAML repeats them. "Not reached" is ``inf``: a flight that does not descend
+through the plane within ``max_time`` has an infinite landing time and position (and
+``reached = False``), never NaN.
+
+The precision follows the inputs (float32 by default, float64 under ``jax_enable_x64``). The
+accuracy of the default step against scipy's DOP853 is asserted in ``tests/test_projectile.py``
+(float64 and float32 bounds there).
 
 References:
   M. Bombile, A. Billard, "Bimanual dynamic grabbing and tossing of objects onto a moving
@@ -27,6 +34,7 @@ References:
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -35,45 +43,78 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-import functools
-
-from jaxtoss._checks import bucket_size, check_array, check_range, is_traced, pad_rows
+from jaxtoss._batching import broadcast_apply
+from jaxtoss._checks import check_array, check_range, is_traced
 from jaxtoss._precision import highest_precision
+from jaxtoss.flight.objects import AIR_DENSITY
 
 __all__ = [
-    "GRAVITY",
-    "DEFAULT_STEP",
     "DEFAULT_MAX_TIME",
+    "DEFAULT_STEP",
+    "FIT_ETA_INIT",
+    "FIT_MAX_ITERATIONS",
+    "FIT_TOL",
+    "GRAVITY",
+    "MAX_SUBSTEP",
+    "FitResult",
     "Landing",
     "Trajectory",
-    "FitResult",
     "eta_of",
-    "flight_derivative",
-    "rk4_step",
-    "landing",
-    "trajectory",
+    "first_crossing",
     "fit_eta",
+    "flight_derivative",
+    "landing",
+    "rk4_step",
+    "trajectory",
 ]
 
 GRAVITY = 9.81
 """Magnitude of the gravitational acceleration (m/s^2); gravity points along -z."""
 
 DEFAULT_STEP = 0.02
-"""RK4 step (s) of the landing search; see the module docstring for the accuracy it gives."""
+"""RK4 step (s) of the landing search (its accuracy: ``tests/test_projectile.py``)."""
 
 DEFAULT_MAX_TIME = 3.0
 """Longest flight (s) searched for a landing; longer flights report ``reached = False``."""
 
-_NEWTON_ITERS = 6
+MAX_SUBSTEP = 2.5e-3
+"""Longest RK4 step (s) ``trajectory`` and ``fit_eta`` choose when ``substeps`` is None."""
+
+_CROSSING_NEWTON_ITERATIONS = 6
+"""Gradient-free Newton iterations on the partial step ``tau`` of a crossing. Started at the
+step's end the iteration converges monotonically and quadratically (see ``first_crossing``);
+six reach float64 round-off from any start inside one RK4 step."""
+
+_STAND_IN_HEIGHT = -1.0
+"""Landing-plane height of the stand-in flight (a drop from rest at the origin onto z = -1 m,
+about 23 steps of the default 20 ms) that ``landing`` solves for padding rows and, under jit,
+for invalid input (its result is cut off or masked): a short flight, so that an early-exit
+batch does not run its whole time budget for them."""
+
+_MIN_FIT_SAMPLES = 4
+"""``fit_eta`` needs at least this many samples (7 unknowns, 3 coordinates per sample)."""
+
+_MIN_ETA_INIT = 1e-6
+"""Floor of ``fit_eta``'s initial eta, so that its softplus-inverse stays finite."""
+
+FIT_ETA_INIT = 0.05
+"""``fit_eta``'s default initial guess of eta (1/m), mid-range for boxes (the paper's: 0.022)."""
+
+FIT_MAX_ITERATIONS = 200
+"""``fit_eta``'s default L-BFGS iteration budget."""
+
+FIT_TOL = 1e-10
+"""``fit_eta``'s default tolerance on the gradient norm of its loss (mean squared residual)."""
 
 
 class Landing(NamedTuple):
     """Where and when a flight first descends through the landing plane.
 
     Attributes:
-      position: (..., 3) landing point; NaN where not ``reached``.
-      time: (...,) flight time from release (s); NaN where not ``reached``.
-      reached: (...,) bool, the plane was crossed downwards within the maximum flight time.
+      position: (..., 3) landing point; ``inf`` where not ``reached``.
+      time: (...,) flight time from release (s); ``inf`` where not ``reached``.
+      reached: (...,) bool, the plane was crossed downwards within the maximum flight time
+        (False also for invalid input under jit).
     """
 
     position: jax.Array
@@ -93,14 +134,16 @@ class Trajectory(NamedTuple):
     velocity: jax.Array
 
 
-def eta_of(mass, drag_coefficient, area, air_density=1.2):
+def eta_of(mass, drag_coefficient, area, air_density=AIR_DENSITY):
     """Aerodynamic parameter of Eq. 8, ``eta = rho c_D A / (2 m)`` (1/m).
+
+    Broadcasts over leading batch dimensions (elementwise).
 
     Args:
       mass: (...,) object mass (kg), positive.
       drag_coefficient: (...,) drag coefficient c_D (about 1.05 for a cube), non-negative.
       area: (...,) cross-sectional area A in the direction of motion (m^2), non-negative.
-      air_density: (...,) rho_air (kg/m^3), 1.2 by default.
+      air_density: (...,) rho_air (kg/m^3), ``jaxtoss.flight.objects.AIR_DENSITY`` by default.
 
     Returns:
       (...,) eta in 1/m.
@@ -130,7 +173,7 @@ def _safe_norm(v):
 
 
 def flight_derivative(state, eta):
-    """Right-hand side of Eq. 8.
+    """Right-hand side of Eq. 8. Single instance; batch with ``jax.vmap``.
 
     Args:
       state: (2, d) position (row 0) and velocity (row 1); d = 2 (r, z) or 3 (x, y, z).
@@ -145,7 +188,9 @@ def flight_derivative(state, eta):
 
 
 def rk4_step(state, eta, h):
-    """One classical Runge-Kutta step of Eq. 8.
+    """One classical Runge-Kutta step of Eq. 8 (the one RK4 step of jaxtoss).
+
+    Single instance; batch with ``jax.vmap``.
 
     Args:
       state: (2, d) position and velocity.
@@ -165,10 +210,12 @@ def rk4_step(state, eta, h):
 def first_crossing(state0, eta, level, *, axis, descending, step, max_time, early_exit=False):
     """First crossing of ``state[0, axis] = level`` in the given direction.
 
+    Single instance; batch with ``jax.vmap``.
+
     Integrates with fixed RK4 steps, freezes on the last state before the crossing, then solves
     for the partial step ``tau`` with Newton's method (the last update differentiable).
     With ``early_exit`` the steps run in a ``lax.while_loop`` that stops at the crossing
-    (a 1 m toss takes ~25 of the 150 steps of a 3 s budget): same result, forward-mode
+    (a short toss needs a fraction of the steps of the time budget): same result, forward-mode
     differentiable (jvp, jacfwd), but not reverse-mode (``jax.grad``) differentiable.
 
     Args:
@@ -182,9 +229,11 @@ def first_crossing(state0, eta, level, *, axis, descending, step, max_time, earl
       early_exit: static bool, stop stepping at the crossing (see above).
 
     Returns:
-      ``(state, time, reached)``: (2, d) state at the crossing, () time, () bool.
+      ``(state, time, reached)``: (2, d) state at the crossing, () time, () bool. Where not
+      ``reached`` the state and time are those of the last step taken (finite; the callers
+      mask them).
     """
-    n_steps = int(math.ceil(max_time / step))
+    n_steps = math.ceil(max_time / step)
     dtype = state0.dtype
     h = jnp.asarray(step, dtype)
     sign = 1.0 if descending else -1.0
@@ -249,7 +298,8 @@ def first_crossing(state0, eta, level, *, axis, descending, step, max_time, earl
 
     # Iterate on gradient-free copies, so that no tangents are carried through the loop.
     consts = jax.lax.stop_gradient((s_k, eta, level))
-    tau = jax.lax.fori_loop(0, _NEWTON_ITERS, lambda _, t: newton(t, consts), tau)
+    tau = jax.lax.fori_loop(0, _CROSSING_NEWTON_ITERATIONS, lambda _, t: newton(t, consts),
+                            tau)
     # Two final, differentiable Newton updates started at the root: the first carries the exact
     # implicit-function derivative d tau / d inputs = -(d f / d inputs) / (d f / d tau), the
     # second makes second derivatives exact as well (jaxtoss.flight.shooting needs Hessians).
@@ -269,6 +319,8 @@ def landing(release_position, release_velocity, eta, landing_height=0.0, *,
             step=DEFAULT_STEP, max_time=DEFAULT_MAX_TIME, early_exit=False):
     """Landing point and flight time of released objects (Eq. 8).
 
+    Broadcasts over leading batch dimensions.
+
     Args:
       release_position: (..., 3) release position (m).
       release_velocity: (..., 3) release velocity (m/s).
@@ -282,8 +334,8 @@ def landing(release_position, release_velocity, eta, landing_height=0.0, *,
     Returns:
       ``Landing(position (..., 3), time (...,), reached (...,))``, the batch shape being the
       broadcast of the inputs' leading shapes. Where the flight does not descend through the
-      plane within ``max_time``, ``reached`` is False and position and time are NaN; under jit
-      the same holds for non-finite inputs and eta < 0.
+      plane within ``max_time``, ``reached`` is False and position and time are ``inf``; under
+      jit the same holds for non-finite inputs and eta < 0.
 
     Raises:
       ValueError: in eager mode, wrong trailing shapes, non-finite inputs or eta < 0, naming
@@ -295,53 +347,36 @@ def landing(release_position, release_velocity, eta, landing_height=0.0, *,
     check_range("eta", eta, 0.0, math.inf)
     check_array("landing_height", landing_height)
     dtype = _result_dtype(release_position, release_velocity, eta, landing_height)
-    x0 = jnp.asarray(release_position, dtype)
-    v0 = jnp.asarray(release_velocity, dtype)
-    eta = jnp.asarray(eta, dtype)
-    z = jnp.asarray(landing_height, dtype)
-    batch = jnp.broadcast_shapes(x0.shape[:-1], v0.shape[:-1], eta.shape, z.shape)
-    x0 = jnp.broadcast_to(x0, batch + (3,)).reshape(-1, 3)
-    v0 = jnp.broadcast_to(v0, batch + (3,)).reshape(-1, 3)
-    eta = jnp.broadcast_to(eta, batch).reshape(-1)
-    z = jnp.broadcast_to(z, batch).reshape(-1)
-    n = x0.shape[0]
-    # Eager calls are padded to a few bucket sizes (few compilations); traced ones (inside the
-    # caller's jit or vmap) are compiled for their shape anyway.
-    n_pad = n if is_traced(x0, v0, eta, z) else bucket_size(n)
-    x0, v0, eta, z = pad_rows(n_pad, (x0, 0.0), (v0, 0.0), (eta, 0.0), (z, -1.0))
-    pos, t, ok = _landing_flat(x0, v0, eta, z, step=step, max_time=max_time,
+    args = [jnp.asarray(a, dtype) for a in (release_position, release_velocity, eta,
+                                            landing_height)]
+    kernel = functools.partial(_landing_kernel, step=step, max_time=max_time,
                                early_exit=early_exit)
-    return Landing(pos[:n].reshape(batch + (3,)), t[:n].reshape(batch), ok[:n].reshape(batch))
+    return broadcast_apply(kernel, args, (1, 1, 0, 0), fills=(0.0, 0.0, 0.0, _STAND_IN_HEIGHT))
 
 
 @functools.partial(jax.jit, static_argnames=("step", "max_time", "early_exit"))
-def _landing_flat(x0, v0, eta, z, *, step, max_time, early_exit=False):
-    def one(x0, v0, eta, z):
-        valid = jnp.all(jnp.isfinite(x0)) & jnp.all(jnp.isfinite(v0)) & jnp.isfinite(z)
-        valid &= jnp.isfinite(eta) & (eta >= 0)
-        # Feed finite stand-ins where invalid so that no NaN enters the scan or its gradient.
-        x0s = jnp.where(valid, x0, 0.0)
-        v0s = jnp.where(valid, v0, 0.0)
-        etas = jnp.where(valid, eta, 0.0)
-        zs = jnp.where(valid, z, 1.0)
-        s, t, reached = first_crossing(jnp.stack([x0s, v0s]), etas, zs, axis=2,
-                                       descending=True, step=step, max_time=max_time,
-                                       early_exit=early_exit)
-        ok = reached & valid
-        pos = s[0].at[2].set(zs)  # exactly on the plane (the Newton residual is ~1e-16)
-        return jnp.where(ok, pos, jnp.nan), jnp.where(ok, t, jnp.nan), ok
-
-    return jax.vmap(one)(x0, v0, eta, z)
-
-
-_MAX_SUBSTEP = 2.5e-3
+def _landing_kernel(x0, v0, eta, z, *, step, max_time, early_exit):
+    """One landing: x0, v0 (3,), eta, z () -> ``Landing`` of () leaves (position (3,))."""
+    valid = jnp.all(jnp.isfinite(x0)) & jnp.all(jnp.isfinite(v0)) & jnp.isfinite(z)
+    valid &= jnp.isfinite(eta) & (eta >= 0)
+    # Finite stand-ins where invalid so that no NaN enters the scan or its gradient.
+    x0s = jnp.where(valid, x0, 0.0)
+    v0s = jnp.where(valid, v0, 0.0)
+    etas = jnp.where(valid, eta, 0.0)
+    zs = jnp.where(valid, z, _STAND_IN_HEIGHT)
+    s, t, reached = first_crossing(jnp.stack([x0s, v0s]), etas, zs, axis=2, descending=True,
+                                   step=step, max_time=max_time, early_exit=early_exit)
+    ok = reached & valid
+    pos = s[0].at[2].set(zs)  # exactly on the plane (the Newton residual is round-off)
+    return Landing(jnp.where(ok, pos, jnp.inf), jnp.where(ok, t, jnp.inf), ok)
 
 
 def trajectory(release_position, release_velocity, eta, times, *, substeps=None):
     """Positions and velocities of the flight at given times after release (Eq. 8).
 
-    Between consecutive sample times (and from 0 to the first one) the flight is integrated with
-    ``substeps`` equal RK4 steps.
+    Broadcasts over leading batch dimensions (of the release state and eta; the sample times
+    are shared). Between consecutive sample times (and from 0 to the first one) the flight is
+    integrated with ``substeps`` equal RK4 steps.
 
     Args:
       release_position: (..., 3) release position (m).
@@ -349,8 +384,8 @@ def trajectory(release_position, release_velocity, eta, times, *, substeps=None)
       eta: (...,) drag parameter (1/m).
       times: (T,) non-decreasing times since release (s), >= 0.
       substeps: static int, RK4 steps per sample interval. ``None`` chooses the smallest count
-        that keeps every step at most 2.5 ms; that needs concrete ``times`` (pass it explicitly
-        under jit).
+        that keeps every step at most ``MAX_SUBSTEP``; that needs concrete ``times`` (pass it
+        explicitly under jit).
 
     Returns:
       ``Trajectory(position (..., T, 3), velocity (..., T, 3))``.
@@ -363,41 +398,44 @@ def trajectory(release_position, release_velocity, eta, times, *, substeps=None)
     check_array("release_velocity", release_velocity, last_dims=(3,))
     check_array("eta", eta)
     check_array("times", times)
-    if substeps is None:
-        if is_traced(times):
-            raise ValueError("substeps: must be given when times is traced (inside jit)")
-        t = np.asarray(times, dtype=float)
-        gaps = np.diff(np.concatenate([[0.0], t.reshape(-1)]))
-        substeps = max(1, int(math.ceil(float(np.max(gaps, initial=0.0)) / _MAX_SUBSTEP)))
     if not is_traced(times):
         t = np.asarray(times, dtype=float)
         if t.ndim != 1:
             raise ValueError(f"times: expected shape (T,), got {t.shape}")
         if np.any(t < 0) or np.any(np.diff(t) < 0):
             raise ValueError("times: must be non-negative and non-decreasing")
+    if substeps is None:
+        if is_traced(times):
+            raise ValueError("substeps: must be given when times is traced (inside jit)")
+        substeps = _substeps_for(np.asarray(times, dtype=float))
     dtype = _result_dtype(release_position, release_velocity, eta, times)
-    x0 = jnp.asarray(release_position, dtype)
-    v0 = jnp.asarray(release_velocity, dtype)
-    eta = jnp.asarray(eta, dtype)
     times = jnp.asarray(times, dtype)
-    batch = jnp.broadcast_shapes(x0.shape[:-1], v0.shape[:-1], eta.shape)
-    x0 = jnp.broadcast_to(x0, batch + (3,)).reshape(-1, 3)
-    v0 = jnp.broadcast_to(v0, batch + (3,)).reshape(-1, 3)
-    eta = jnp.broadcast_to(eta, batch).reshape(-1)
     gaps = jnp.diff(times, prepend=jnp.zeros((1,), dtype))
+    args = [jnp.asarray(a, dtype) for a in (release_position, release_velocity, eta)]
 
-    def one(x0, v0, eta):
-        def sample(s, gap):
-            h = gap / substeps
-            s = jax.lax.fori_loop(0, substeps, lambda _, s: rk4_step(s, eta, h), s)
-            return s, s
+    def kernel(x0, v0, eta):
+        return _trajectory_kernel(x0, v0, eta, gaps, substeps=int(substeps))
 
-        _, states = jax.lax.scan(sample, jnp.stack([x0, v0]), gaps)
-        return states[:, 0], states[:, 1]
+    return broadcast_apply(kernel, args, (1, 1, 0))
 
-    pos, vel = jax.vmap(one)(x0, v0, eta)
-    n = times.shape[0]
-    return Trajectory(pos.reshape(batch + (n, 3)), vel.reshape(batch + (n, 3)))
+
+def _substeps_for(times: np.ndarray) -> int:
+    """RK4 steps per interval so that no step of the intervals of ``times`` exceeds
+    ``MAX_SUBSTEP``."""
+    gaps = np.diff(np.concatenate([[0.0], times.reshape(-1)]))
+    return max(1, math.ceil(float(np.max(gaps, initial=0.0)) / MAX_SUBSTEP))
+
+
+@functools.partial(jax.jit, static_argnames=("substeps",))
+def _trajectory_kernel(x0, v0, eta, gaps, *, substeps):
+    """One flight: x0, v0 (3,), eta (), gaps (T,) -> ``Trajectory`` of (T, 3) leaves."""
+    def sample(s, gap):
+        h = gap / substeps
+        s = jax.lax.fori_loop(0, substeps, lambda _, s: rk4_step(s, eta, h), s)
+        return s, s
+
+    _, states = jax.lax.scan(sample, jnp.stack([x0, v0]), gaps)
+    return Trajectory(states[:, 0], states[:, 1])
 
 
 class FitResult(NamedTuple):
@@ -418,8 +456,11 @@ class FitResult(NamedTuple):
     iterations: jax.Array
 
 
-def fit_eta(times, positions, *, eta_init=0.05, max_iter=200, tol=1e-10, substeps=None):
+def fit_eta(times, positions, *, eta_init=FIT_ETA_INIT, max_iterations=FIT_MAX_ITERATIONS,
+            tol=FIT_TOL, substeps=None):
     """Identify eta and the release state from one recorded, noisy flight.
+
+    Single instance (one flight; eager: the initial guess is fitted with numpy).
 
     Least squares on the positions, ``min sum_i |x(t_i; x0, v0, eta) - p_i|^2``, by gradient
     descent through the differentiable rollout (``optax.lbfgs`` with its zoom line search).
@@ -430,8 +471,8 @@ def fit_eta(times, positions, *, eta_init=0.05, max_iter=200, tol=1e-10, substep
       times: (T,) increasing sample times (s); the release state is fitted at ``times[0]``.
       positions: (T, 3) measured positions (m), T >= 4.
       eta_init: initial guess of eta (1/m).
-      max_iter: optimiser iteration budget.
-      tol: stop when the gradient norm falls below this (in scaled units).
+      max_iterations: optimiser iteration budget.
+      tol: stop when the gradient norm of the mean squared residual falls below this.
       substeps: RK4 steps per sample interval, as in ``trajectory``.
 
     Returns:
@@ -447,19 +488,19 @@ def fit_eta(times, positions, *, eta_init=0.05, max_iter=200, tol=1e-10, substep
     if t.ndim != 1 or p.shape != (t.shape[0], 3):
         raise ValueError(f"positions: expected shape ({t.shape[0]}, 3) for {t.shape} times, "
                          f"got {p.shape}")
-    if t.shape[0] < 4:
-        raise ValueError("times: need at least 4 samples to identify eta")
+    if t.shape[0] < _MIN_FIT_SAMPLES:
+        raise ValueError(f"times: need at least {_MIN_FIT_SAMPLES} samples to identify eta")
     if np.any(np.diff(t) <= 0):
         raise ValueError("times: must be strictly increasing")
     rel_t = t - t[0]
     if substeps is None:
-        substeps = max(1, int(math.ceil(float(np.max(np.diff(rel_t))) / _MAX_SUBSTEP)))
+        substeps = _substeps_for(rel_t)
     coef = np.polyfit(rel_t, p, 2)  # (3, 3): rows t^2, t, 1
     dtype = _result_dtype(positions)
     params0 = {
         "x0": jnp.asarray(coef[2], dtype),
         "v0": jnp.asarray(coef[1], dtype),
-        "raw_eta": jnp.asarray(np.log(np.expm1(max(eta_init, 1e-6))), dtype),
+        "raw_eta": jnp.asarray(np.log(np.expm1(max(eta_init, _MIN_ETA_INIT))), dtype),
     }
     rel_t = jnp.asarray(rel_t, dtype)
     target = jnp.asarray(p, dtype)
@@ -486,7 +527,7 @@ def fit_eta(times, positions, *, eta_init=0.05, max_iter=200, tol=1e-10, substep
 
         def cond(carry):
             _, _, gnorm, it = carry
-            return (it < max_iter) & (gnorm > tol)
+            return (it < max_iterations) & (gnorm > tol)
 
         init = (params, solver.init(params), jnp.asarray(jnp.inf, dtype), jnp.zeros((), int))
         params, _, _, it = jax.lax.while_loop(cond, step, init)

@@ -7,13 +7,14 @@ release point and ``x_bar`` (Fig. 4): with ``r = |(x, y)|``, ``phi = atan2(y, x)
 planar in ``(r, z)`` and the release velocity is ``v (cos(theta) cos(phi), cos(theta) sin(phi),
 sin(theta))``.
 
-Three solvers, all batched over leading dimensions and jit/vmap compatible:
+Three solvers, all broadcasting over leading batch dimensions (through
+``jaxtoss._batching.broadcast_apply`` over single-instance kernels) and jit/vmap compatible:
 
 ``ballistic_min_speed``
     The drag-free closed form of Eq. 12 (the paper's initial guess).
 ``two_stage_release``
     The paper's baseline (Sec. 4.1.2): at the Eq. 12 speed find the angle of maximal reach
-    (grid + golden section), then update the speed at that fixed angle with Eq. 13,
+    (grid + ``golden_section_max``), then update the speed at that fixed angle with Eq. 13,
     ``v <- v + kappa (r_d - r_l)``. Under drag the maximal-reach angle at the *initial* speed is
     not the optimal angle at the final speed, so this is close to, but not, the minimum.
 ``min_speed_release``
@@ -30,56 +31,221 @@ Three solvers, all batched over leading dimensions and jit/vmap compatible:
     through the target plane within ``landing_tol`` of the point, at a speed of at most
     ``max_speed``, else ``converged`` is False.
 
+Settings: each solver takes one frozen settings dataclass as ``config=`` (static under jit):
+``ShootingConfig`` for ``min_speed_release`` (served to Hydra as group ``shooting`` by
+``jaxtoss.config``, so ``configs/dataset.yaml`` names it and repeats no default) and
+``TwoStageConfig`` for the baseline. Their defaults are written there and nowhere else (the
+RK4 step and time budget come from ``jaxtoss.flight.projectile``).
+
+Failed items (``converged`` False): no release within the limits reaches the point, so
+``velocity``, ``speed`` and ``flight_time`` are ``inf``, ``angle`` is a 0 placeholder and
+``landing_error`` is the verified miss distance, ``inf`` where the plane is never reached
+(never NaN; ``docs/conventions.md``).
+
+``golden_section_max`` (the one golden-section search of jaxtoss, for every stage
+that maximises a scalar on an interval) and ``sample_sector`` (landing points of the paper's domain,
+drawn from a JAX PRNG key) complete the module.
+
 References:
   M. Bombile, A. Billard, Sec. 4.1.2, Eq. 12-13, Fig. 4-5.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-import functools
-
-from jaxtoss._checks import bucket_size, check_array, check_range, pad_rows
+from jaxtoss._batching import broadcast_apply
+from jaxtoss._checks import check_array, check_range
 from jaxtoss._precision import highest_precision
 from jaxtoss.flight.projectile import DEFAULT_MAX_TIME, DEFAULT_STEP, GRAVITY, first_crossing
 
 __all__ = [
+    "DEFAULT_LANDING_TOL",
+    "DEFAULT_MAX_SPEED",
+    "GOLDEN_RATIO",
+    "RADIAL_SAMPLINGS",
+    "ShootingConfig",
     "ShootingResult",
+    "TwoStageConfig",
+    "ballistic_min_speed",
+    "golden_section_max",
+    "min_speed_release",
     "planar_coordinates",
     "release_velocity",
-    "ballistic_min_speed",
-    "min_speed_release",
-    "two_stage_release",
-    "DEFAULT_MAX_SPEED",
     "sample_sector",
+    "two_stage_release",
 ]
 
 DEFAULT_MAX_SPEED = 15.0
 """Release speeds above this (m/s) count as unreachable."""
 
+DEFAULT_LANDING_TOL = 1e-4
+"""Largest accepted distance (m) between a solution's verified landing and the point."""
+
+GOLDEN_RATIO = (math.sqrt(5.0) - 1.0) / 2.0
+"""The inverse golden ratio (~0.618) by which a golden-section bracket shrinks per step."""
+
+RADIAL_SAMPLINGS = ("uniform", "volume")
+"""``sample_sector``'s distributions of the reach: uniform in reach, or in the volume."""
+
 _HALF_PI = 0.5 * math.pi
 _MIN_RADIUS = 1e-6
+"""Horizontal distances (m) below this count as straight above or below: no azimuth."""
+
+_PAD_POINT = (1.0, 0.0, 0.0)
+"""Relative landing point of the solvers' padding rows: a 1 m level toss (with eta 0), which
+converges in a few iterations (the rows are cut off afterwards)."""
+
+_ANGLE_MARGIN = 1e-3
+"""Release angles stay this far (rad) from the vertical, where the azimuth is undefined."""
+
+_MIN_SPEED = 1e-3
+"""Lowest release speed (m/s) an iterate may take."""
+
+_SPEED_CEILING_FACTOR = 2.0
+"""Iterates may exceed ``max_speed`` by this factor before verification rejects them."""
+
+# Newton on the envelope (``_newton_envelope``): step limits, the fallback step where the
+# Newton model is not trustworthy, and the convergence tests.
+_MAX_SPEED_STEP_FRACTION = 0.5
+"""A speed step changes the speed by at most this fraction of it (plus ``_MAX_SPEED_STEP``)."""
+_MAX_SPEED_STEP = 0.5
+"""Absolute part (m/s) of the largest upward speed step."""
+_MAX_ANGLE_STEP = 0.25
+"""Largest change of the release angle per iteration (rad)."""
+_FALLBACK_SPEED_GAIN = 0.25
+"""Fallback step: raise the speed by this fraction of it ..."""
+_FALLBACK_SPEED_STEP = 0.1
+"""... plus this (m/s) ..."""
+_FALLBACK_ANGLE_STEP = 0.1
+"""... and climb the crossing height by this angle step (rad)."""
+_NEWTON_STEP_TOL_F32 = 2e-6
+"""Converged when the last step is below this (relative in speed, absolute in rad), float32."""
+_NEWTON_STEP_TOL_F64 = 1e-7
+"""The same in float64."""
+_HEIGHT_TOL = 1e-4
+"""Optimality check of the last iterate: crossing height residual, relative to ``|r| + |z|``."""
+_SLOPE_TOL = 1e-3
+"""Optimality check of the last iterate: envelope slope ``dz_c/dtheta``, relative likewise."""
+
+# The two-stage baseline.
+_KAPPA = 1.0
+_ANGLE_GRID = 64
+_GOLDEN_ITERATIONS = 30
+_SPEED_ITERATIONS = 300
+
+
+def _require(name, ok, what, value):
+    if not ok:
+        raise ValueError(f"{name}: expected {what}, got {value!r}")
+
+
+def _check_positive(cfg, name) -> None:
+    value = getattr(cfg, name)
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = math.nan
+    _require(name, not isinstance(value, bool) and math.isfinite(number) and number > 0,
+             "a positive finite number", value)
+    object.__setattr__(cfg, name, number)
+
+
+def _check_solver_settings(cfg) -> None:
+    for name in ("max_speed", "landing_tol", "step", "max_time"):
+        _check_positive(cfg, name)
+    _require("max_time", cfg.max_time >= cfg.step, f"at least step = {cfg.step}", cfg.max_time)
+
+
+def _check_count(cfg, name, low=1) -> None:
+    value = getattr(cfg, name)
+    _require(name, isinstance(value, int | np.integer) and not isinstance(value, bool)
+             and value >= low, f"an int >= {low}", value)
+    object.__setattr__(cfg, name, int(value))
+
+
+@dataclasses.dataclass(frozen=True)
+class ShootingConfig:
+    """Settings of ``min_speed_release`` (hashable: static under jit; the one source of their
+    defaults, served to Hydra as group ``shooting`` by ``jaxtoss.config``).
+
+    Attributes:
+      max_speed: release speeds above this count as unreachable (m/s).
+      max_iterations: Newton iteration budget (a ``while_loop`` that stops when all converged).
+      landing_tol: largest accepted distance between the verified landing and the point (m).
+      step: RK4 step of the rollouts (s).
+      max_time: longest flight considered (s).
+
+    Raises:
+      ValueError: a value out of range, naming the field.
+    """
+
+    max_speed: float = DEFAULT_MAX_SPEED
+    max_iterations: int = 30
+    landing_tol: float = DEFAULT_LANDING_TOL
+    step: float = DEFAULT_STEP
+    max_time: float = DEFAULT_MAX_TIME
+
+    def __post_init__(self):
+        _check_solver_settings(self)
+        _check_count(self, "max_iterations")
+
+
+@dataclasses.dataclass(frozen=True)
+class TwoStageConfig:
+    """Settings of the baseline ``two_stage_release`` (hashable: static under jit).
+
+    Attributes:
+      kappa: Eq. 13 update rate (1/s).
+      angle_grid: grid angles of stage 1.
+      golden_iterations: golden-section iterations of stage 1 (a fixed count).
+      speed_iterations: Eq. 13 iterations of stage 2 (a fixed count).
+      max_speed, landing_tol, step, max_time: as in ``ShootingConfig``.
+
+    Raises:
+      ValueError: a value out of range, naming the field.
+    """
+
+    kappa: float = _KAPPA
+    angle_grid: int = _ANGLE_GRID
+    golden_iterations: int = _GOLDEN_ITERATIONS
+    speed_iterations: int = _SPEED_ITERATIONS
+    max_speed: float = DEFAULT_MAX_SPEED
+    landing_tol: float = DEFAULT_LANDING_TOL
+    step: float = DEFAULT_STEP
+    max_time: float = DEFAULT_MAX_TIME
+
+    def __post_init__(self):
+        _check_solver_settings(self)
+        _check_positive(self, "kappa")
+        _check_count(self, "angle_grid", 2)
+        _check_count(self, "golden_iterations", 0)
+        _check_count(self, "speed_iterations", 0)
 
 
 class ShootingResult(NamedTuple):
     """A release velocity for a relative landing point.
 
     Attributes:
-      velocity: (..., 3) release velocity (m/s); NaN where not ``converged``.
-      speed: (...,) its norm (m/s); NaN where not ``converged``.
-      angle: (...,) release angle above the horizontal (rad); NaN where not ``converged``.
-      flight_time: (...,) time from release to the landing point (s); NaN where not
+      velocity: (..., 3) release velocity (m/s); ``inf`` where not ``converged``.
+      speed: (...,) its norm (m/s); ``inf`` where not ``converged``.
+      angle: (...,) release angle above the horizontal (rad); 0 (a placeholder) where not
+        ``converged``.
+      flight_time: (...,) time from release to the landing point (s); ``inf`` where not
         ``converged``.
       converged: (...,) bool: a verified solution (lands within tolerance, speed within the
         limit, finite input).
       landing_error: (...,) distance between where the returned velocity lands (exact
-        free-flight model) and the point (m); NaN where the plane is never reached.
+        free-flight model) and the point (m); ``inf`` where the plane is never reached or
+        the input is invalid.
       iterations: (...,) solver iterations used (0 for closed forms and fixed-budget solvers).
     """
 
@@ -95,6 +261,8 @@ class ShootingResult(NamedTuple):
 def planar_coordinates(relative_landing):
     """Cartesian-to-cylindrical reduction of Fig. 4.
 
+    Broadcasts over leading batch dimensions (elementwise).
+
     Args:
       relative_landing: (..., 3) landing point relative to the release point.
 
@@ -108,6 +276,8 @@ def planar_coordinates(relative_landing):
 def release_velocity(speed, angle, phi):
     """3-D release velocity from planar speed, elevation angle and azimuth.
 
+    Broadcasts over leading batch dimensions (elementwise).
+
     Args:
       speed: (...,) release speed. angle: (...,) elevation. phi: (...,) azimuth.
 
@@ -117,6 +287,36 @@ def release_velocity(speed, angle, phi):
     c = jnp.cos(angle)
     return jnp.stack([speed * c * jnp.cos(phi), speed * c * jnp.sin(phi), speed * jnp.sin(angle)],
                      axis=-1)
+
+
+def golden_section_max(f: Callable, lo, hi, iterations: int):
+    """Maximiser of a unimodal ``f`` on ``[lo, hi]`` by golden-section search.
+
+    Single instance; batch with ``jax.vmap``. One evaluation of ``f`` per iteration (two to
+    start); the bracket shrinks by ``GOLDEN_RATIO`` per iteration.
+
+    Args:
+      f: scalar function of a () argument, traceable.
+      lo, hi: () bracket ends, ``lo <= hi``.
+      iterations: static number of iterations (a fixed count).
+
+    Returns:
+      ``(x, f(x))``: the better of the two interior points of the final bracket and its value.
+    """
+    a = hi - GOLDEN_RATIO * (hi - lo)
+    b = lo + GOLDEN_RATIO * (hi - lo)
+
+    def step(_, s):
+        lo, hi, a, b, fa, fb = s
+        keep_left = fa >= fb  # the maximum lies in [lo, b]
+        new = jnp.where(keep_left, b - GOLDEN_RATIO * (b - lo), a + GOLDEN_RATIO * (hi - a))
+        fn = f(new)
+        return (jnp.where(keep_left, lo, a), jnp.where(keep_left, b, hi),
+                jnp.where(keep_left, new, b), jnp.where(keep_left, a, new),
+                jnp.where(keep_left, fn, fb), jnp.where(keep_left, fa, fn))
+
+    _, _, a, b, fa, fb = jax.lax.fori_loop(0, iterations, step, (lo, hi, a, b, f(a), f(b)))
+    return jnp.where(fa >= fb, a, b), jnp.maximum(fa, fb)
 
 
 def _ballistic(r, z):
@@ -136,35 +336,32 @@ def _planar_problem(x, eta):
     """
     r, z, phi = planar_coordinates(x)
     ok = jnp.all(jnp.isfinite(x)) & jnp.isfinite(eta) & (eta >= 0) & (r > _MIN_RADIUS)
-    return (jnp.where(ok, r, 1.0), jnp.where(ok, z, 0.0), phi, jnp.where(ok, eta, 0.0), ok)
+    return (jnp.where(ok, r, 1.0), jnp.where(ok, z, 0.0), jnp.where(ok, phi, 0.0),
+            jnp.where(ok, eta, 0.0), ok)
 
 
 def _prepare(relative_landing, eta):
+    """Eager checks; the arrays in their common dtype (at least float32)."""
     check_array("relative_landing", relative_landing, last_dims=(3,))
     check_array("eta", eta)
     check_range("eta", eta, 0.0, math.inf)
     dtype = jnp.result_type(jnp.asarray(relative_landing), jnp.asarray(eta), jnp.float32)
-    x = jnp.asarray(relative_landing, dtype)
-    eta = jnp.asarray(eta, dtype)
-    batch = jnp.broadcast_shapes(x.shape[:-1], eta.shape)
-    x = jnp.broadcast_to(x, batch + (3,)).reshape(-1, 3)
-    eta = jnp.broadcast_to(eta, batch).reshape(-1)
-    return x, eta, batch
+    return jnp.asarray(relative_landing, dtype), jnp.asarray(eta, dtype)
 
 
-def _finish(batch, speed, theta, phi, time, ok, err, iterations=None):
-    nan = jnp.nan
-    speed = jnp.where(ok, speed, nan)
-    theta = jnp.where(ok, theta, nan)
-    if iterations is None:
-        iterations = jnp.zeros(ok.shape, jnp.int32)
-    result = ShootingResult(release_velocity(speed, theta, phi), speed, theta,
-                            jnp.where(ok, time, nan), ok, err, iterations.astype(jnp.int32))
-    return jax.tree.map(lambda a: a.reshape(batch + a.shape[1:]), result)
+def _result(speed, theta, phi, time, ok, err, iterations=None) -> ShootingResult:
+    """One item's result; what does not exist where not ``ok`` is inf (angle: 0)."""
+    inf = jnp.asarray(jnp.inf, speed.dtype)
+    velocity = jnp.where(ok, release_velocity(speed, theta, phi), inf)
+    iterations = jnp.zeros((), jnp.int32) if iterations is None else iterations
+    return ShootingResult(velocity, jnp.where(ok, speed, inf), jnp.where(ok, theta, 0.0),
+                          jnp.where(ok, time, inf), ok, err, iterations.astype(jnp.int32))
 
 
 def ballistic_min_speed(relative_landing):
     """Least drag-free release speed to a relative landing point (Eq. 12).
+
+    Broadcasts over leading batch dimensions.
 
     Args:
       relative_landing: (..., 3) landing point minus release point (m).
@@ -173,14 +370,17 @@ def ballistic_min_speed(relative_landing):
       ``ShootingResult``; ``flight_time = r / (v cos(theta))``, ``landing_error`` 0. Points with
       ``r = 0`` (straight above or below) or non-finite are not ``converged``.
     """
-    x, _, batch = _prepare(relative_landing, 0.0)
-    r, z, phi = planar_coordinates(x)
-    ok = jnp.all(jnp.isfinite(x), axis=-1) & (r > _MIN_RADIUS)
-    rs = jnp.where(ok, r, 1.0)
-    zs = jnp.where(ok, z, 0.0)
-    speed, theta = _ballistic(rs, zs)
-    time = rs / (speed * jnp.cos(theta))
-    return _finish(batch, speed, theta, phi, time, ok, jnp.where(ok, 0.0, jnp.nan))
+    x, _ = _prepare(relative_landing, 0.0)
+    return broadcast_apply(_ballistic_kernel, (x,), (1,), fills=(_PAD_POINT,))
+
+
+@jax.jit
+def _ballistic_kernel(x):
+    """One point (3,) -> ``ShootingResult`` of Eq. 12."""
+    r, z, phi, _, ok = _planar_problem(x, jnp.zeros((), x.dtype))
+    speed, theta = _ballistic(r, z)
+    time = r / (speed * jnp.cos(theta))
+    return _result(speed, theta, phi, time, ok, jnp.where(ok, 0.0, jnp.inf).astype(x.dtype))
 
 
 # --------------------------------------------------------------------------------------------
@@ -210,26 +410,28 @@ def _plane_landing(speed, theta, z_d, eta, step, max_time):
     return s[0, 0], t, reached
 
 
-def _verify(r, z, speed, theta, eta, ok, landing_tol, max_speed, step, max_time):
-    """Check a candidate: it must descend through (r, z) within tolerance, below max_speed."""
-    r_l, t, reached = _plane_landing(speed, theta, z, eta, step, max_time)
-    err = jnp.where(reached, jnp.abs(r_l - r), jnp.nan)
-    ok = ok & reached & (err <= landing_tol) & (speed <= max_speed) & jnp.isfinite(speed)
-    return ok, t, err
+def _verify(r, z, speed, theta, eta, valid, ok, cfg):
+    """Check a candidate of a ``valid`` problem (``ok``: its solver accepted it): it must
+    descend through (r, z) within tolerance, below max_speed.
+
+    Returns ``(ok, time, err)``; ``err`` is inf where the plane is never reached or the
+    problem is invalid.
+    """
+    r_l, t, reached = _plane_landing(speed, theta, z, eta, cfg.step, cfg.max_time)
+    err = jnp.where(reached & valid, jnp.abs(r_l - r), jnp.inf)
+    ok = valid & ok & reached & (err <= cfg.landing_tol) & (speed <= cfg.max_speed)
+    return ok & jnp.isfinite(speed), t, err
 
 
-def min_speed_release(relative_landing, eta, *, max_speed=DEFAULT_MAX_SPEED, iterations=30,
-                      landing_tol=1e-4, step=DEFAULT_STEP, max_time=DEFAULT_MAX_TIME):
+def min_speed_release(relative_landing, eta, *, config: ShootingConfig = ShootingConfig()):
     """Exact least-speed release velocity under quadratic drag (Newton on the envelope).
+
+    Broadcasts over leading batch dimensions.
 
     Args:
       relative_landing: (..., 3) landing point minus release point (m).
       eta: (...,) drag parameter (1/m), >= 0.
-      max_speed: release speeds above this are reported unreachable (m/s).
-      iterations: Newton iteration budget (a ``while_loop`` that stops when all converged).
-      landing_tol: largest accepted distance between the verified landing and the point (m).
-      step: RK4 step of the rollouts (s).
-      max_time: longest flight considered (s).
+      config: ``ShootingConfig`` (static: one compilation per config).
 
     Returns:
       ``ShootingResult`` with the batch shape of the broadcast inputs. ``converged`` is False
@@ -240,32 +442,25 @@ def min_speed_release(relative_landing, eta, *, max_speed=DEFAULT_MAX_SPEED, ite
       ValueError: in eager mode, a wrong shape, non-finite input or eta < 0, naming the
         argument.
     """
-    x, eta, batch = _prepare(relative_landing, eta)
-    n = x.shape[0]
-    x, eta = pad_rows(bucket_size(n), (x, jnp.array([1.0, 0.0, 0.0])), (eta, 0.0))
-    out = _min_speed_flat(x, eta, max_speed=max_speed, iterations=iterations,
-                          landing_tol=landing_tol, step=step, max_time=max_time)
-    return _finish(batch, *(a[:n] for a in out))
+    x, eta = _prepare(relative_landing, eta)
+    kernel = functools.partial(_min_speed_kernel, config=config)
+    return broadcast_apply(kernel, (x, eta), (1, 0), fills=(_PAD_POINT, 0.0))
 
 
-@functools.partial(jax.jit, static_argnames=("iterations", "step", "max_time"))
-def _min_speed_flat(x, eta, *, max_speed, iterations, landing_tol, step, max_time):
-    def one(x, eta):
-        r, z, phi, eta_s, ok = _planar_problem(x, eta)
-        speed, theta, ok_n, it = _newton_envelope(r, z, eta_s, iterations, max_speed, step,
-                                                  max_time)
-        ok, t, err = _verify(r, z, speed, theta, eta_s, ok & ok_n, landing_tol, max_speed, step,
-                             max_time)
-        return speed, theta, phi, t, ok, err, it
-
-    return jax.vmap(one)(x, eta)
+@functools.partial(jax.jit, static_argnames=("config",))
+def _min_speed_kernel(x, eta, *, config: ShootingConfig) -> ShootingResult:
+    """One point (3,) and eta () -> ``ShootingResult`` (Newton on the envelope, verified)."""
+    r, z, phi, eta, valid = _planar_problem(x, eta)
+    speed, theta, ok, it = _newton_envelope(r, z, eta, config)
+    ok, t, err = _verify(r, z, speed, theta, eta, valid, ok, config)
+    return _result(speed, theta, phi, t, ok, err, it)
 
 
 @highest_precision
-def _newton_envelope(r, z, eta, iterations, max_speed, step, max_time):
+def _newton_envelope(r, z, eta, cfg: ShootingConfig):
     """Damped Newton on F = [z_c - z_d, dz_c/dtheta] over p = (speed, theta)."""
     dtype = r.dtype
-
+    step, max_time = cfg.step, cfg.max_time
     e_theta = jnp.array([0.0, 1.0], dtype)
 
     def height_and_slope(p):  # (z_c, dz_c/dtheta), with (v_z, reached) as aux
@@ -287,7 +482,7 @@ def _newton_envelope(r, z, eta, iterations, max_speed, step, max_time):
 
     def cond(carry):
         done, it = carry[1], carry[2]
-        return (~done) & (it < iterations)
+        return (~done) & (it < cfg.max_iterations)
 
     def body(carry):
         p, _, it, _ = carry
@@ -300,127 +495,127 @@ def _newton_envelope(r, z, eta, iterations, max_speed, step, max_time):
                              -jac[1, 0] * f[0] + jac[0, 0] * f[1]]) / det
         # Fallback where the Newton model is not trustworthy (not concave in theta, or the
         # vertical line not reached): raise the speed and climb the height in theta.
-        fallback = jnp.stack([0.25 * p[0] + 0.1, jnp.clip(0.1 * jnp.sign(f[1]), -0.1, 0.1)])
+        fallback = jnp.stack([_FALLBACK_SPEED_GAIN * p[0] + _FALLBACK_SPEED_STEP,
+                              _FALLBACK_ANGLE_STEP * jnp.sign(f[1])])
         delta = jnp.where(good, newton, fallback)
-        delta = jnp.stack([jnp.clip(delta[0], -0.5 * p[0], 0.5 * p[0] + 0.5),
-                           jnp.clip(delta[1], -0.25, 0.25)])
-        p_new = jnp.stack([jnp.clip(p[0] + delta[0], 1e-3, 2.0 * max_speed),
-                           jnp.clip(p[1] + delta[1], -_HALF_PI + 1e-3, _HALF_PI - 1e-3)])
+        delta = jnp.stack([
+            jnp.clip(delta[0], -_MAX_SPEED_STEP_FRACTION * p[0],
+                     _MAX_SPEED_STEP_FRACTION * p[0] + _MAX_SPEED_STEP),
+            jnp.clip(delta[1], -_MAX_ANGLE_STEP, _MAX_ANGLE_STEP)])
+        p_new = jnp.stack([
+            jnp.clip(p[0] + delta[0], _MIN_SPEED, _SPEED_CEILING_FACTOR * cfg.max_speed),
+            jnp.clip(p[1] + delta[1], -_HALF_PI + _ANGLE_MARGIN, _HALF_PI - _ANGLE_MARGIN)])
         small = (jnp.abs(delta[0]) <= tol * p[0]) & (jnp.abs(delta[1]) <= tol)
         # The optimality check of the last iterate (its Newton step was negligible).
         scale = jnp.maximum(jnp.abs(r) + jnp.abs(z), 1.0)
-        ok = good & (vz < 0) & (jnp.abs(f[0]) <= 1e-4 * scale) & (jnp.abs(f[1]) <= 1e-3 * scale)
+        ok = (good & (vz < 0) & (jnp.abs(f[0]) <= _HEIGHT_TOL * scale)
+              & (jnp.abs(f[1]) <= _SLOPE_TOL * scale))
         return p_new, good & small, it + 1, ok
 
     v0, th0 = _ballistic(r, z)
     p0 = jnp.stack([v0, th0]).astype(dtype)
-    tol = 1e-7 if dtype == jnp.float64 else 2e-6
+    tol = _NEWTON_STEP_TOL_F64 if dtype == jnp.float64 else _NEWTON_STEP_TOL_F32
     init = (p0, jnp.zeros((), bool), jnp.zeros((), jnp.int32), jnp.zeros((), bool))
     p, done, it, ok = jax.lax.while_loop(cond, body, init)
     return p[0], p[1], ok & done, it
 
 
-def two_stage_release(relative_landing, eta, *, kappa=1.0, angle_grid=64, golden_iterations=30,
-                      speed_iterations=300, max_speed=DEFAULT_MAX_SPEED, landing_tol=1e-4,
-                      step=DEFAULT_STEP, max_time=DEFAULT_MAX_TIME):
+def two_stage_release(relative_landing, eta, *, config: TwoStageConfig = TwoStageConfig()):
     """The paper's two-stage shooting (Sec. 4.1.2), batched: the documented baseline.
 
+    Broadcasts over leading batch dimensions.
+
     Stage 1: with the Eq. 12 speed ``v0``, find the angle of maximal reach in the target plane
-    ``z = z_d`` (a grid of ``angle_grid`` angles, then golden-section refinement). Stage 2: at
-    that angle, iterate Eq. 13, ``v <- v + kappa (r_d - r_l(v))``, until the landing is within
-    ``landing_tol``.
+    ``z = z_d`` (a grid of ``angle_grid`` angles, then ``golden_section_max``). Stage 2: at
+    that angle, iterate Eq. 13, ``v <- v + kappa (r_d - r_l(v))``, ``speed_iterations`` times;
+    the result is verified as in ``min_speed_release``.
 
     Args:
       relative_landing: (..., 3) landing point minus release point (m).
       eta: (...,) drag parameter (1/m).
-      kappa: Eq. 13 update rate (1/s).
-      angle_grid: static number of grid angles in stage 1.
-      golden_iterations: static golden-section iterations in stage 1.
-      speed_iterations: static Eq. 13 iteration budget.
-      max_speed, landing_tol, step, max_time: as in ``min_speed_release``.
+      config: ``TwoStageConfig`` (static).
 
     Returns:
       ``ShootingResult``.
     """
-    x, eta, batch = _prepare(relative_landing, eta)
-    n = x.shape[0]
-    x, eta = pad_rows(bucket_size(n), (x, jnp.array([1.0, 0.0, 0.0])), (eta, 0.0))
-    out = _two_stage_flat(x, eta, kappa=kappa, angle_grid=angle_grid,
-                          golden_iterations=golden_iterations, speed_iterations=speed_iterations,
-                          max_speed=max_speed, landing_tol=landing_tol, step=step,
-                          max_time=max_time)
-    return _finish(batch, *(a[:n] for a in out))
+    x, eta = _prepare(relative_landing, eta)
+    kernel = functools.partial(_two_stage_kernel, config=config)
+    return broadcast_apply(kernel, (x, eta), (1, 0), fills=(_PAD_POINT, 0.0))
 
 
-@functools.partial(jax.jit, static_argnames=("angle_grid", "golden_iterations",
-                                             "speed_iterations", "step", "max_time"))
-def _two_stage_flat(x, eta, *, kappa, angle_grid, golden_iterations, speed_iterations, max_speed,
-                    landing_tol, step, max_time):
-    golden = (math.sqrt(5.0) - 1.0) / 2.0
+@functools.partial(jax.jit, static_argnames=("config",))
+def _two_stage_kernel(x, eta, *, config: TwoStageConfig) -> ShootingResult:
+    """One point (3,) and eta () -> ``ShootingResult`` of the two-stage baseline."""
+    cfg = config
+    r, z, phi, eta, valid = _planar_problem(x, eta)
+    v0, _ = _ballistic(r, z)
 
-    def one(x, eta):
-        r, z, phi, eta, ok = _planar_problem(x, eta)
-        v0, _ = _ballistic(r, z)
+    def reach(v, theta):  # horizontal reach in the target plane; 0 if never reached
+        r_l, _, reached = _plane_landing(v, theta, z, eta, cfg.step, cfg.max_time)
+        return jnp.where(reached, r_l, 0.0)
 
-        def reach(v, theta):  # horizontal reach in the target plane; 0 if never reached
-            r_l, _, reached = _plane_landing(v, theta, z, eta, step, max_time)
-            return jnp.where(reached, r_l, 0.0)
+    lim = _HALF_PI - _ANGLE_MARGIN
+    grid = jnp.linspace(-lim, lim, cfg.angle_grid, dtype=r.dtype)
+    reaches = jax.vmap(lambda th: reach(v0, th))(grid)
+    best = jnp.argmax(reaches)
+    width = grid[1] - grid[0]
+    lo = jnp.maximum(grid[best] - width, -lim)
+    hi = jnp.minimum(grid[best] + width, lim)
+    theta, _ = golden_section_max(lambda th: reach(v0, th), lo, hi, cfg.golden_iterations)
 
-        lim = _HALF_PI - 1e-3
-        grid = jnp.linspace(-lim, lim, angle_grid, dtype=r.dtype)
-        reaches = jax.vmap(lambda th: reach(v0, th))(grid)
-        best = jnp.argmax(reaches)
-        width = grid[1] - grid[0]
-        lo = jnp.maximum(grid[best] - width, -lim)
-        hi = jnp.minimum(grid[best] + width, lim)
+    def speed_step(_, v):
+        return jnp.clip(v + cfg.kappa * (r - reach(v, theta)), _MIN_SPEED,
+                        _SPEED_CEILING_FACTOR * cfg.max_speed)
 
-        def golden_step(_, bounds):
-            lo, hi = bounds
-            a = hi - golden * (hi - lo)
-            b = lo + golden * (hi - lo)
-            left = reach(v0, a) >= reach(v0, b)
-            return jnp.where(left, lo, a), jnp.where(left, b, hi)
-
-        lo, hi = jax.lax.fori_loop(0, golden_iterations, golden_step, (lo, hi))
-        theta = 0.5 * (lo + hi)
-
-        def speed_step(_, v):
-            return jnp.clip(v + kappa * (r - reach(v, theta)), 1e-3, 2.0 * max_speed)
-
-        v = jax.lax.fori_loop(0, speed_iterations, speed_step, v0)
-        ok, t, err = _verify(r, z, v, theta, eta, ok, landing_tol, max_speed, step, max_time)
-        return v, theta, phi, t, ok, err
-
-    return jax.vmap(one)(x, eta)
+    v = jax.lax.fori_loop(0, cfg.speed_iterations, speed_step, v0)
+    ok, t, err = _verify(r, z, v, theta, eta, valid, True, cfg)
+    return _result(v, theta, phi, t, ok, err)
 
 
-def sample_sector(n, reach, half_angle, *, radial="uniform", seed=0):
+def sample_sector(key, n: int, reach, half_angle, *, radial: str = "uniform", dtype=None):
     """Relative landing points in a spherical sector about +x (the domain of Sec. 4.1.2).
 
+    Not batched (one draw of ``n`` points).
+
     Args:
+      key: a JAX PRNG key (``jax.random.key``).
       n: number of points.
-      reach: ``(low, high)`` distance from the release point (m).
-      half_angle: cone half-angle about +x (rad); directions are uniform on the spherical cap.
-      radial: ``"uniform"`` in reach (even coverage of short tosses) or ``"volume"`` (uniform
-        in the sector's volume).
-      seed: numpy random seed, or a ``numpy.random.Generator`` to draw from (then the
-        caller's stream continues after these draws).
+      reach: ``(low, high)`` distance from the release point (m), ``0 <= low <= high``.
+      half_angle: cone half-angle about +x (rad) in ``[0, pi]``; directions are uniform on the
+        spherical cap.
+      radial: one of ``RADIAL_SAMPLINGS``: ``"uniform"`` in reach (even coverage of short
+        tosses) or ``"volume"`` (uniform in the sector's volume).
+      dtype: floating dtype of the result; None: float32 (float64 under ``jax_enable_x64``).
 
     Returns:
-      (n, 3) float64 numpy array.
+      (n, 3) ``jax.Array``.
 
     Raises:
-      ValueError: unknown ``radial``.
+      ValueError: unknown ``radial``, a negative ``n``, or a bad ``reach`` or ``half_angle``.
     """
-    rng = np.random.default_rng(seed)
-    lo, hi = reach
+    if radial not in RADIAL_SAMPLINGS:
+        raise ValueError(f"radial: expected one of {RADIAL_SAMPLINGS}, got {radial!r}")
+    _require("n", isinstance(n, int | np.integer) and not isinstance(n, bool) and n >= 0,
+             "an int >= 0", n)
+    lo, hi = (float(a) for a in reach)
+    _require("reach", math.isfinite(hi) and 0.0 <= lo <= hi, "(low, high) with 0 <= low <= high",
+             reach)
+    _require("half_angle", 0.0 <= float(half_angle) <= math.pi, "an angle in [0, pi]",
+             half_angle)
+    dtype = jnp.dtype(jnp.result_type(float) if dtype is None else dtype)
+    return _sample_sector(key, lo, hi, math.cos(float(half_angle)), n=int(n), radial=radial,
+                          dtype=dtype)
+
+
+@functools.partial(jax.jit, static_argnames=("n", "radial", "dtype"))
+def _sample_sector(key, lo, hi, cos_half, *, n, radial, dtype):
+    k_r, k_a, k_b = jax.random.split(key, 3)
+    u = jax.random.uniform(k_r, (n,), dtype)
     if radial == "volume":
-        rho = np.cbrt(rng.uniform(lo**3, hi**3, n))
-    elif radial == "uniform":
-        rho = rng.uniform(lo, hi, n)
+        rho = jnp.cbrt(lo**3 + u * (hi**3 - lo**3))
     else:
-        raise ValueError(f"radial: expected 'uniform' or 'volume', got {radial!r}")
-    a = np.arccos(rng.uniform(np.cos(half_angle), 1.0, n))
-    b = rng.uniform(0.0, 2.0 * np.pi, n)
-    d = np.stack([np.cos(a), np.sin(a) * np.cos(b), np.sin(a) * np.sin(b)], axis=-1)
+        rho = lo + u * (hi - lo)
+    a = jnp.arccos(jax.random.uniform(k_a, (n,), dtype, minval=cos_half, maxval=1.0))
+    b = jax.random.uniform(k_b, (n,), dtype, minval=0.0, maxval=2.0 * math.pi)
+    d = jnp.stack([jnp.cos(a), jnp.sin(a) * jnp.cos(b), jnp.sin(a) * jnp.sin(b)], axis=-1)
     return rho[:, None] * d

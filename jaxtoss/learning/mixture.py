@@ -25,8 +25,8 @@ Where this departs from the paper:
   log-sum-exp, and ``dh^k/dx = h^k (g^k - sum_j h^j g^j)`` with ``g^k = -Sigma^-1 (x - mu^k)``,
   which is Eq. 47 divided through by ``D``.
 * EM (the paper: "initialized with k-means") uses greedy k-means++ seeding
-  (``2 + log K`` candidates per centre, as scikit-learn) followed by ``kmeans_iter`` Lloyd
-  iterations, all in JAX. The data are standardised internally (per-dimension mean and
+  (``2 + log K`` candidates per centre, as scikit-learn) followed by ``kmeans_iterations``
+  Lloyd iterations, all in JAX. The data are standardised internally (per-dimension mean and
   scale; ``reg_covar`` is applied in raw units, as in scikit-learn) and every pass over the
   data is chunked, so memory is ``O(chunk_size * K * D)`` besides the data: 1.3e6 x 7 points
   with K = 80 need no ``N x K`` array. Sufficient statistics are accumulated about the
@@ -35,11 +35,20 @@ Where this departs from the paper:
   is below ``tol``. ``FitInfo.log_likelihood`` is that of the returned parameters (one extra
   E-step, as scikit-learn's final E-step).
 * An empty component keeps its previous mean and covariance and a tiny positive weight
-  (its count floored at ``10 * eps``, as scikit-learn); a covariance whose Cholesky factorisation fails keeps its previous value.
+  (its count floored at ``EMPTY_COUNT_EPS`` machine epsilons, as scikit-learn); a covariance
+  whose Cholesky factorisation fails keeps its previous value.
 
 Cost of a regression query: the public wrappers validate their arguments eagerly (a host
 sync); inside a caller's ``jax.jit`` the checks are skipped, so latency-critical code (the
 throwing map) should call ``regress_with_jacobian`` from its own jitted function.
+
+Conventions (``docs/conventions.md``): the densities and regressions broadcast over leading
+batch dimensions (``regress`` and friends through ``jaxtoss._batching.broadcast_apply`` over
+single-point kernels); the EM functions take one data set. EM's settings are one frozen
+dataclass, ``EMConfig`` (the one source of their defaults, served to Hydra as group
+``mixture`` by ``jaxtoss.config``), passed as ``config=`` (static under jit). Randomness enters
+through JAX PRNG keys. Files are written by ``jaxtoss.resources.write_npz`` and read by
+``jaxtoss.resources.read_npz``.
 
 Float32 and float64 both work; the dtype follows the data. Every kernel traces its matrix
 products at ``HIGHEST`` precision (``jaxtoss._precision.highest_precision``), so that float32
@@ -52,6 +61,7 @@ References:
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import os
@@ -66,47 +76,101 @@ from jax import lax
 from jax.scipy.linalg import solve_triangular
 from jax.scipy.special import logsumexp
 
+from jaxtoss._batching import broadcast_apply
 from jaxtoss._checks import check_array, is_traced
 from jaxtoss._precision import highest_precision
-from jaxtoss.resources import read_npz
+from jaxtoss.resources import read_npz, write_npz
 
 __all__ = [
+    "EMPTY_COUNT_EPS",
     "GMM",
-    "CholeskyMixture",
-    "GMRModel",
-    "FitInfo",
     "BICResult",
-    "n_parameters",
-    "factorize",
-    "log_prob",
-    "responsibilities",
-    "sample",
-    "marginal",
+    "CholeskyMixture",
+    "EMConfig",
+    "FitInfo",
+    "GMRModel",
+    "bic",
     "condition",
+    "factorize",
+    "fit",
+    "fit_from",
+    "initialize",
     "input_log_prob",
     "input_responsibilities",
+    "load",
+    "log_prob",
+    "marginal",
+    "n_parameters",
     "regress",
     "regress_jacobian",
     "regress_jacobian_closed_form",
     "regress_with_jacobian",
-    "initialize",
-    "fit",
-    "fit_from",
-    "bic",
-    "select_bic",
+    "responsibilities",
+    "sample",
     "save",
-    "load",
+    "select_bic",
 ]
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
-# Defaults; configs/mixture/default.yaml repeats them (a test checks they agree).
-MAX_ITER = 200
-TOL = 1e-3
-REG_COVAR = 1e-6
-N_INIT = 1
-KMEANS_ITER = 10
-CHUNK_SIZE = 65536
+EMPTY_COUNT_EPS = 10
+"""A component's count is floored at this many machine epsilons (scikit-learn's rule), so an
+empty component keeps a tiny positive weight instead of dividing by zero."""
+
+_MIN_LLOYD_COUNT = 1e-30
+"""Floor of a Lloyd cluster's count in the division of its sum (empty clusters keep their
+centre anyway)."""
+
+_LOAD_WEIGHT_SUM_TOL = 1e-5
+"""``load`` accepts weights summing to 1 within this (float32 files)."""
+
+_LOAD_SYMMETRY_TOL = 1e-6
+"""``load`` accepts covariances symmetric within this, relative to their largest entry."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EMConfig:
+    """EM settings of ``fit``, ``fit_from``, ``initialize`` and ``select_bic`` (hashable: static
+    under jit; the one source of their defaults, served to Hydra as group ``mixture`` by
+    ``jaxtoss.config``). Each function reads the fields it needs.
+
+    Attributes:
+      max_iterations: EM iteration budget per restart.
+      tol: stop when the mean log-likelihood per sample changes by less than this
+        (scikit-learn's criterion).
+      reg_covar: added to every covariance diagonal (raw data units, as scikit-learn).
+      n_init: k-means++ restarts; the one with the highest final log-likelihood is kept.
+      kmeans_iterations: Lloyd iterations after the k-means++ seeding (a fixed count).
+      chunk_size: points per chunk of every pass over the data (memory ~ chunk K D floats).
+
+    Raises:
+      ValueError: a value out of range, naming the field.
+    """
+
+    max_iterations: int = 200
+    tol: float = 1e-3
+    reg_covar: float = 1e-6
+    n_init: int = 1
+    kmeans_iterations: int = 10
+    chunk_size: int = 65536
+
+    def __post_init__(self):
+        for name, low in (("max_iterations", 1), ("n_init", 1), ("kmeans_iterations", 0),
+                          ("chunk_size", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (isinstance(value, int | np.integer)
+                                               and value >= low):
+                raise ValueError(f"{name}: need an int >= {low}, got {value!r}")
+            object.__setattr__(self, name, int(value))
+        for name in ("tol", "reg_covar"):
+            value = getattr(self, name)
+            try:
+                number = float(value)
+            except (TypeError, ValueError):
+                number = math.nan
+            if isinstance(value, bool) or not (math.isfinite(number) and number >= 0):
+                raise ValueError(f"{name}: need a finite value >= 0, got {value!r}")
+            object.__setattr__(self, name, number)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -215,7 +279,8 @@ class BICResult(NamedTuple):
 def _check_gmm(name: str, gmm: GMM) -> None:
     """Shape checks of a GMM passed to a public entry point."""
     if not isinstance(gmm, GMM):
-        raise ValueError(f"{name}: expected a jaxtoss.learning.mixture.GMM, got {type(gmm).__name__}")
+        raise TypeError(f"{name}: expected a jaxtoss.learning.mixture.GMM, got "
+                        f"{type(gmm).__name__}")
     if is_traced(*gmm):
         return
     w, m, c = (np.shape(a) for a in gmm)
@@ -270,20 +335,6 @@ def _check_data(data, sample_weight, n_components: int):
     return x, sample_weight
 
 
-def _check_em_args(max_iter, tol, reg_covar, n_init=1, kmeans_iter=0, chunk_size=1):
-    for name, value, low in (
-        ("max_iter", max_iter, 1),
-        ("n_init", n_init, 1),
-        ("kmeans_iter", kmeans_iter, 0),
-        ("chunk_size", chunk_size, 1),
-    ):
-        if not (isinstance(value, int | np.integer) and value >= low):
-            raise ValueError(f"{name}: need an int >= {low}, got {value!r}")
-    for name, value in (("tol", tol), ("reg_covar", reg_covar)):
-        if not is_traced(value) and not (np.isfinite(value) and value >= 0):
-            raise ValueError(f"{name}: need a finite value >= 0, got {value!r}")
-
-
 # ----------------------------------------------------------------------------------------------
 # Densities
 # ----------------------------------------------------------------------------------------------
@@ -311,6 +362,8 @@ def _component_log_prob(mix: CholeskyMixture, x):
 def factorize(gmm: GMM) -> CholeskyMixture:
     """Cholesky whitening factors and log normalisers of every component.
 
+    Single instance (one GMM); batch with ``jax.vmap``.
+
     Args:
       gmm: a GMM with K components in D dimensions.
 
@@ -333,6 +386,8 @@ def _responsibilities(gmm: GMM, x):
 def log_prob(gmm: GMM, x) -> jax.Array:
     """Log-density of the mixture.
 
+    Broadcasts over leading batch dimensions (of ``x``).
+
     Args:
       gmm: a GMM with K components in D dimensions.
       x: (..., D) points.
@@ -347,6 +402,8 @@ def log_prob(gmm: GMM, x) -> jax.Array:
 
 def responsibilities(gmm: GMM, x) -> jax.Array:
     """Posterior probability of each component (Eq. 46 on all dimensions).
+
+    Broadcasts over leading batch dimensions (of ``x``).
 
     Args:
       gmm: a GMM with K components in D dimensions.
@@ -372,6 +429,8 @@ def _sample(gmm: GMM, key, n: int):
 
 def sample(gmm: GMM, key: jax.Array, n: int) -> jax.Array:
     """Draw samples from the mixture.
+
+    Single instance (one GMM, ``n`` draws).
 
     Args:
       gmm: a GMM with K components in D dimensions.
@@ -400,6 +459,8 @@ def n_parameters(n_components: int, dim: int) -> int:
 def marginal(gmm: GMM, dims: Sequence[int]) -> GMM:
     """Marginal of the mixture over ``dims`` (in that order).
 
+    Single instance (one GMM).
+
     Args:
       gmm: a GMM with K components in D dimensions.
       dims: (D_m,) indices of the kept dimensions.
@@ -414,6 +475,8 @@ def marginal(gmm: GMM, dims: Sequence[int]) -> GMM:
 
 def condition(gmm: GMM, in_dims: Sequence[int]) -> GMRModel:
     """Precompute the regression of the remaining dimensions on ``in_dims``.
+
+    Single instance (one GMM); batch with ``jax.vmap``.
 
     Jitted with ``in_dims`` static; callable inside jit when ``in_dims`` is a Python sequence.
 
@@ -495,10 +558,8 @@ def _regress_jac_auto_one(model: GMRModel, x):
 
 
 def _over_leading(fn, model, x):
-    """Apply a single-point function over the leading dimensions of x (vmap at the edge)."""
-    lead = x.shape[:-1]
-    out = jax.vmap(functools.partial(fn, model))(x.reshape((-1, x.shape[-1])))
-    return jax.tree.map(lambda a: a.reshape(lead + a.shape[1:]), out)
+    """A single-point function of (model, x (D_in,)) over the leading dimensions of x."""
+    return broadcast_apply(functools.partial(fn, model), (x,), (1,))
 
 
 @jax.jit
@@ -547,6 +608,8 @@ def _query(model_or_gmm, x_in, in_dims):
 def regress(model: GMRModel | GMM, x_in, in_dims: Sequence[int] | None = None) -> jax.Array:
     """Gaussian mixture regression ``E[x_out | x_in]`` (Eq. 9).
 
+    Broadcasts over leading batch dimensions (of ``x_in``).
+
     Args:
       model: a ``GMRModel`` from ``condition`` (fast path), or a ``GMM`` together with
         ``in_dims`` (conditioned on every call).
@@ -565,6 +628,8 @@ def regress_jacobian(
 ) -> jax.Array:
     """Jacobian of ``regress`` with respect to ``x_in``, by forward-mode autodiff.
 
+    Broadcasts over leading batch dimensions (of ``x_in``).
+
     Args:
       model: as in ``regress``.
       x_in: (..., D_in) inputs.
@@ -581,6 +646,8 @@ def regress_jacobian_closed_form(
     model: GMRModel | GMM, x_in, in_dims: Sequence[int] | None = None
 ) -> jax.Array:
     """Jacobian of ``regress`` in closed form (Eq. 44-51, log domain, any input split).
+
+    Broadcasts over leading batch dimensions (of ``x_in``).
 
     ``J = sum_k (c^k + S^k x) (dh^k/dx)^T + h^k S^k`` with
     ``dh^k/dx = h^k (g^k - sum_j h^j g^j)``, ``g^k = -(Sigma_ii^k)^-1 (x - mu_i^k)``.
@@ -602,6 +669,8 @@ def regress_with_jacobian(
 ) -> tuple[jax.Array, jax.Array]:
     """Regression and its closed-form Jacobian in one pass (what an optimiser wants).
 
+    Broadcasts over leading batch dimensions (of ``x_in``).
+
     Args:
       model: as in ``regress``.
       x_in: (..., D_in) inputs.
@@ -617,6 +686,8 @@ def regress_with_jacobian(
 def input_log_prob(model: GMRModel, x_in) -> jax.Array:
     """Log-density of the input marginal ``log sum_k pi^k N(x_in | mu_i^k, Sigma_ii^k)``.
 
+    Broadcasts over leading batch dimensions (of ``x_in``).
+
     Args:
       model: a ``GMRModel``.
       x_in: (..., D_in) inputs.
@@ -630,6 +701,8 @@ def input_log_prob(model: GMRModel, x_in) -> jax.Array:
 
 def input_responsibilities(model: GMRModel, x_in) -> jax.Array:
     """Responsibilities ``h^k(x_in)`` of Eq. 46.
+
+    Broadcasts over leading batch dimensions (of ``x_in``).
 
     Args:
       model: a ``GMRModel``.
@@ -724,7 +797,7 @@ def _m_step(stats, shift, prev_cov, reg):
     """Weights, means, covariances from shifted sums; empty components keep the previous ones."""
     nk, s1, s2, _ = stats
     dt = nk.dtype
-    tiny = 10 * jnp.finfo(dt).eps
+    tiny = EMPTY_COUNT_EPS * jnp.finfo(dt).eps
     empty = nk < tiny
     nk = nk + tiny
     delta = s1 / nk[:, None]
@@ -781,19 +854,20 @@ def _lloyd(data: _Data, centers):
 
     zero = (jnp.zeros((k,), centers.dtype), jnp.zeros((k, d), centers.dtype))
     (nk, s), _ = lax.scan(step, zero, (data.x, data.w))
-    return jnp.where((nk > 0)[:, None], s / jnp.maximum(nk, 1e-30)[:, None], centers)
+    return jnp.where((nk > 0)[:, None], s / jnp.maximum(nk, _MIN_LLOYD_COUNT)[:, None], centers)
 
 
 @highest_precision
-def _initialize(key, data: _Data, k: int, kmeans_iter: int, reg):
+def _initialize(key, data: _Data, k: int, kmeans_iterations: int, reg):
     """k-means++ and Lloyd in standardised space; a GMM from the final hard assignment."""
-    centers = lax.fori_loop(0, kmeans_iter, lambda _, c: _lloyd(data, c), _kmeans_pp(key, data, k))
+    centers = lax.fori_loop(0, kmeans_iterations, lambda _, c: _lloyd(data, c),
+                            _kmeans_pp(key, data, k))
     eye = jnp.broadcast_to(jnp.eye(centers.shape[-1], dtype=centers.dtype), (k,) + reg.shape * 2)
     return _m_step(_stats_pass(data, centers, _hard_resp), centers, eye, reg)
 
 
 @highest_precision
-def _em(data: _Data, init: GMM, max_iter: int, tol, reg):
+def _em(data: _Data, init: GMM, max_iterations: int, tol, reg):
     """EM in standardised space from ``init``; returns (GMM, mean ll, n_iter, converged)."""
     dt = data.x.dtype
 
@@ -803,7 +877,7 @@ def _em(data: _Data, init: GMM, max_iter: int, tol, reg):
 
     def cond(state):
         _, _, it, conv = state
-        return (it < max_iter) & ~conv
+        return (it < max_iterations) & ~conv
 
     def body(state):
         gmm, prev, it, _ = state
@@ -834,150 +908,125 @@ def _raw_ll(ll_std, data: _Data):
     return ll_std - jnp.sum(jnp.log(data.scale))
 
 
-@functools.partial(jax.jit, static_argnames=("n_components", "kmeans_iter", "chunk_size"))
-def _initialize_jit(x, sample_weight, key, reg_covar, n_components, kmeans_iter, chunk_size):
-    data = _prepare(x, sample_weight, chunk_size)
-    reg = reg_covar / data.scale**2
-    return _to_raw(_initialize(key, data, n_components, kmeans_iter, reg), data)
+@functools.partial(jax.jit, static_argnames=("n_components", "config"))
+def _initialize_jit(x, sample_weight, key, n_components: int, config: EMConfig):
+    data = _prepare(x, sample_weight, config.chunk_size)
+    reg = config.reg_covar / data.scale**2
+    return _to_raw(_initialize(key, data, n_components, config.kmeans_iterations, reg), data)
 
 
-@functools.partial(
-    jax.jit, static_argnames=("n_components", "max_iter", "n_init", "kmeans_iter", "chunk_size")
-)
-def _fit_jit(
-    x, sample_weight, key, tol, reg_covar, n_components, max_iter, n_init, kmeans_iter, chunk_size
-):
-    data = _prepare(x, sample_weight, chunk_size)
-    reg = reg_covar / data.scale**2
+@functools.partial(jax.jit, static_argnames=("n_components", "config"))
+def _fit_jit(x, sample_weight, key, n_components: int, config: EMConfig):
+    data = _prepare(x, sample_weight, config.chunk_size)
+    reg = config.reg_covar / data.scale**2
 
     def one(key):
-        init = _initialize(key, data, n_components, kmeans_iter, reg)
-        return _em(data, init, max_iter, tol, reg)
+        init = _initialize(key, data, n_components, config.kmeans_iterations, reg)
+        return _em(data, init, config.max_iterations, config.tol, reg)
 
-    gmms, lls, iters, convs = lax.map(one, jax.random.split(key, n_init))
+    gmms, lls, iters, convs = lax.map(one, jax.random.split(key, config.n_init))
     best = jnp.argmax(jnp.where(jnp.isfinite(lls), lls, -jnp.inf))
     gmm = jax.tree.map(lambda a: a[best], gmms)
     raw_lls = _raw_ll(lls, data)
     return _to_raw(gmm, data), FitInfo(raw_lls[best], iters[best], convs[best], raw_lls)
 
 
-@functools.partial(jax.jit, static_argnames=("max_iter", "chunk_size"))
-def _fit_from_jit(x, sample_weight, init, tol, reg_covar, max_iter, chunk_size):
-    data = _prepare(x, sample_weight, chunk_size)
-    reg = reg_covar / data.scale**2
-    gmm, ll, it, conv = _em(data, _to_std(init, data), max_iter, tol, reg)
+@functools.partial(jax.jit, static_argnames=("config",))
+def _fit_from_jit(x, sample_weight, init, config: EMConfig):
+    data = _prepare(x, sample_weight, config.chunk_size)
+    reg = config.reg_covar / data.scale**2
+    gmm, ll, it, conv = _em(data, _to_std(init, data), config.max_iterations, config.tol, reg)
     ll = _raw_ll(ll, data)
     return _to_raw(gmm, data), FitInfo(ll, it, conv, ll[None])
 
 
-def initialize(
-    data,
-    n_components: int,
-    key: jax.Array,
-    *,
-    kmeans_iter: int = KMEANS_ITER,
-    reg_covar: float = REG_COVAR,
-    sample_weight=None,
-    chunk_size: int = CHUNK_SIZE,
-) -> GMM:
+def _em_config(config) -> EMConfig:
+    if config is None:
+        return EMConfig()
+    if not isinstance(config, EMConfig):
+        raise TypeError(f"config: expected a jaxtoss.learning.mixture.EMConfig, got "
+                        f"{type(config).__name__}")
+    return config
+
+
+def initialize(data, n_components: int, key: jax.Array, *, config: EMConfig | None = None,
+               sample_weight=None) -> GMM:
     """The EM initialisation used by ``fit``: k-means++ seeding, Lloyd, hard-assignment GMM.
+
+    One data set (not batched).
 
     Args:
       data: (N, D) training points.
       n_components: K.
       key: a PRNG key.
-      kmeans_iter: Lloyd iterations after the k-means++ seeding.
-      reg_covar: added to the covariance diagonals (raw units).
+      config: ``EMConfig`` (uses ``kmeans_iterations``, ``reg_covar``, ``chunk_size``);
+        None: the defaults.
       sample_weight: (N,) optional non-negative weights.
-      chunk_size: points per chunk of every pass over the data.
 
     Returns:
       GMM with weights (K,), means (K, D), covariances (K, D, D).
     """
+    config = _em_config(config)
     x, sw = _check_data(data, sample_weight, n_components)
-    _check_em_args(1, 0.0, reg_covar, 1, kmeans_iter, chunk_size)
-    return _initialize_jit(x, sw, key, reg_covar, int(n_components), int(kmeans_iter), int(chunk_size))
+    return _initialize_jit(x, sw, key, int(n_components), config)
 
 
-def fit(
-    data,
-    n_components: int,
-    key: jax.Array,
-    *,
-    max_iter: int = MAX_ITER,
-    tol: float = TOL,
-    reg_covar: float = REG_COVAR,
-    n_init: int = N_INIT,
-    kmeans_iter: int = KMEANS_ITER,
-    sample_weight=None,
-    chunk_size: int = CHUNK_SIZE,
-) -> tuple[GMM, FitInfo]:
-    """Fit a full-covariance GMM by EM (jitted; one compiled program per static setting).
+def fit(data, n_components: int, key: jax.Array, *, config: EMConfig | None = None,
+        sample_weight=None) -> tuple[GMM, FitInfo]:
+    """Fit a full-covariance GMM by EM (jitted; one compiled program per K and config).
 
-    Memory besides the data: ``O(chunk_size * n_components * D)`` floats per pass.
+    One data set (not batched). Memory besides the data: ``O(chunk_size * n_components * D)``
+    floats per pass.
 
     Args:
       data: (N, D) training points, float32 or float64 (the result has the same dtype).
       n_components: K.
       key: a PRNG key; restart ``i`` seeds k-means++ with ``jax.random.split(key, n_init)[i]``.
-      max_iter: EM iteration budget per restart.
-      tol: stop when the mean log-likelihood per sample changes by less than this.
-      reg_covar: added to the covariance diagonals (raw units, as scikit-learn).
-      n_init: restarts; the one with the highest final log-likelihood is kept.
-      kmeans_iter: Lloyd iterations after the k-means++ seeding.
+      config: ``EMConfig`` (all fields); None: the defaults.
       sample_weight: (N,) optional non-negative weights (log-likelihoods become weighted
         means).
-      chunk_size: points per chunk of every pass over the data.
 
     Returns:
       (GMM with weights (K,), means (K, D), covariances (K, D, D); ``FitInfo``).
 
     Raises:
-      ValueError: non-finite or non-2-D data, n_components not in [1, N], bad options.
+      ValueError: non-finite or non-2-D data, n_components not in [1, N].
+      TypeError: a config that is not an ``EMConfig``.
     """
+    config = _em_config(config)
     x, sw = _check_data(data, sample_weight, n_components)
-    _check_em_args(max_iter, tol, reg_covar, n_init, kmeans_iter, chunk_size)
-    return _fit_jit(
-        x, sw, key, tol, reg_covar,
-        int(n_components), int(max_iter), int(n_init), int(kmeans_iter), int(chunk_size),
-    )  # fmt: skip
+    return _fit_jit(x, sw, key, int(n_components), config)
 
 
-def fit_from(
-    data,
-    init: GMM,
-    *,
-    max_iter: int = MAX_ITER,
-    tol: float = TOL,
-    reg_covar: float = REG_COVAR,
-    sample_weight=None,
-    chunk_size: int = CHUNK_SIZE,
-) -> tuple[GMM, FitInfo]:
+def fit_from(data, init: GMM, *, config: EMConfig | None = None,
+             sample_weight=None) -> tuple[GMM, FitInfo]:
     """Run EM from given parameters (same algorithm and criterion as ``fit``).
+
+    One data set (not batched).
 
     Args:
       data: (N, D) training points.
       init: starting GMM with K components in D dimensions.
-      max_iter: EM iteration budget.
-      tol: convergence tolerance on the mean log-likelihood per sample.
-      reg_covar: added to the covariance diagonals.
+      config: ``EMConfig`` (uses ``max_iterations``, ``tol``, ``reg_covar``, ``chunk_size``);
+        None: the defaults.
       sample_weight: (N,) optional non-negative weights.
-      chunk_size: points per chunk of every pass over the data.
 
     Returns:
       (fitted GMM, ``FitInfo``).
     """
+    config = _em_config(config)
     _check_gmm("init", init)
     x, sw = _check_data(data, sample_weight, 1)
     if x.shape[1] != init.means.shape[1]:
         raise ValueError(f"data: D = {x.shape[1]} but init has D = {init.means.shape[1]}")
-    _check_em_args(max_iter, tol, reg_covar, chunk_size=chunk_size)
     init = GMM(*(jnp.asarray(a, x.dtype) for a in init))
-    return _fit_from_jit(x, sw, init, tol, reg_covar, int(max_iter), int(chunk_size))
+    return _fit_from_jit(x, sw, init, config)
 
 
 def bic(gmm: GMM, data, sample_weight=None) -> jax.Array:
     """Bayesian information criterion ``-2 sum_n w_n log p(x_n) + n_params log N``.
+
+    One data set (not batched).
 
     Args:
       gmm: a GMM with K components in D dimensions.
@@ -1000,18 +1049,20 @@ def select_bic(
     candidates: Sequence[int],
     key: jax.Array,
     *,
+    config: EMConfig | None = None,
     sample_weight=None,
-    **fit_kwargs,
 ) -> tuple[GMM, BICResult]:
     """Fit one GMM per candidate K and keep the one of lowest BIC.
+
+    One data set (not batched).
 
     Args:
       data: (N, D) training points.
       candidates: the K to try.
       key: a PRNG key (split over the candidates).
+      config: ``EMConfig`` of every ``fit``; None: the defaults.
       sample_weight: (N,) optional non-negative weights, rescaled to sum to N; the BIC is then
         ``-2 N (weighted mean log-likelihood) + n_params log N``.
-      **fit_kwargs: max_iter, tol, reg_covar, n_init, kmeans_iter, chunk_size for ``fit``.
 
     Returns:
       (best GMM, ``BICResult``).
@@ -1023,7 +1074,7 @@ def select_bic(
     n, d = x.shape
     gmms, infos, bics = [], [], []
     for k, sub in zip(cands, jax.random.split(key, len(cands)), strict=True):
-        gmm, info = fit(x, k, sub, sample_weight=sw, **fit_kwargs)
+        gmm, info = fit(x, k, sub, config=config, sample_weight=sw)
         gmms.append(gmm)
         infos.append(info)
         bics.append(-2.0 * n * float(info.log_likelihood) + n_parameters(k, d) * math.log(n))
@@ -1041,7 +1092,8 @@ _KEYS = ("weights", "means", "covariances")
 
 
 def save(path: str | os.PathLike, gmm: GMM) -> pathlib.Path:
-    """Write a GMM to ``.npz`` (keys weights, means, covariances).
+    """Write a GMM to ``.npz`` (keys weights, means, covariances; atomically, through
+    ``jaxtoss.resources.write_npz``).
 
     Args:
       path: destination file; ``.npz`` is appended by numpy when missing.
@@ -1051,11 +1103,7 @@ def save(path: str | os.PathLike, gmm: GMM) -> pathlib.Path:
       The path written.
     """
     _check_gmm("gmm", gmm)
-    path = pathlib.Path(path)
-    if path.suffix != ".npz":
-        path = path.with_name(path.name + ".npz")
-    np.savez(path, **{k: np.asarray(v) for k, v in zip(_KEYS, gmm, strict=True)})
-    return path
+    return write_npz(path, dict(zip(_KEYS, gmm, strict=True)))
 
 
 def load(path: str | os.PathLike) -> GMM:
@@ -1094,13 +1142,13 @@ def _validate_arrays(name: str, w, m, c) -> None:
             bad(f"{key} has dtype {a.dtype}, expected floating point")
         if not np.all(np.isfinite(a)):
             bad(f"{key} has non-finite values")
-    if np.any(w < 0) or abs(float(np.sum(w, dtype=np.float64)) - 1.0) > 1e-5:
+    if np.any(w < 0) or abs(float(np.sum(w, dtype=np.float64)) - 1.0) > _LOAD_WEIGHT_SUM_TOL:
         bad(f"weights must be non-negative and sum to 1 (sum {float(np.sum(w)):.8g})")
     c64 = c.astype(np.float64)
     asym = np.max(np.abs(c64 - np.swapaxes(c64, -1, -2)), axis=(-1, -2))
     scale = np.max(np.abs(c64), axis=(-1, -2))
     for i in range(k):
-        if asym[i] > 1e-6 * scale[i]:
+        if asym[i] > _LOAD_SYMMETRY_TOL * scale[i]:
             bad(f"covariance {i} is not symmetric")
         try:
             np.linalg.cholesky(c64[i])

@@ -3,7 +3,8 @@
 ``ThrowingMap`` predicts the minimum-speed release velocity ``v_r(x_bar, eta)`` (Eq. 9 / 43) for
 a landing point ``x_bar`` relative to the release point, and its Jacobian ``dv_r / dx_bar``
 (the ``J_vr`` of Eq. 11; Appendix 9.1). It is a Gaussian mixture regression (GMR,
-``jaxtoss.learning.mixture``) trained on minimum-speed shooting solutions (``jaxtoss.flight.shooting``).
+``jaxtoss.learning.mixture``) trained on minimum-speed shooting solutions
+(``jaxtoss.flight.shooting``, stored as ``jaxtoss.flight.dataset`` describes).
 
 Three parameterisations of the regression are implemented (``PARAMETERISATIONS``); the
 comparison is in ``docs/throwing_map.md``:
@@ -44,6 +45,15 @@ similarity variables the training data cover the whole rectangle
 rollout ``jaxtoss.flight.projectile.landing`` (least-norm update of the full velocity), so that the
 release lands within 1 mm.
 
+Conventions (``docs/conventions.md``): the queries (``predict``, ``jacobian``,
+``predict_and_jacobian``, ``query``, ``in_domain``), ``features``, ``targets`` and ``refine``
+broadcast over leading batch dimensions through ``jaxtoss._batching.broadcast_apply`` over
+single-point kernels; ``train``, ``evaluate`` and friends take one data set. Settings are
+keyword arguments whose defaults are the named constants of this module (``train``'s EM
+settings are a ``mixture.EMConfig``), so the app's YAML repeats none of them. Where a query
+does not exist (non-finite input to ``query``) or a target is not reached (``landing_errors``,
+``refine``), the value is ``inf``, never NaN; the flags say which.
+
 References:
   M. Bombile, A. Billard, "Bimanual dynamic grabbing and tossing of objects onto a moving
   target", Sec. 4.1 (Eq. 9-12, Fig. 4), Eq. 43 (eta-parameterised GMR), Appendix 9.1 (Eq. 44-51).
@@ -64,32 +74,72 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtoss.learning import mixture
+from jaxtoss._batching import broadcast_apply
 from jaxtoss._checks import check_array, is_traced
 from jaxtoss._precision import highest_precision
 from jaxtoss.flight.projectile import DEFAULT_MAX_TIME, DEFAULT_STEP, GRAVITY, landing
-from jaxtoss.resources import read_npz
+from jaxtoss.learning import mixture
+from jaxtoss.resources import read_npz, write_npz
 
 __all__ = [
-    "PARAMETERISATIONS",
+    "DEFAULT_N_COMPONENTS",
+    "DEFAULT_PARAMETERISATION",
     "DOMAIN_TOL",
-    "ThrowingMap",
+    "EVAL_CHUNK_SIZE",
+    "PARAMETERISATIONS",
+    "REFINE_MAX_ITERATIONS",
+    "REFINE_TOL",
     "RefineResult",
-    "features",
-    "targets",
-    "train",
+    "ThrowingMap",
     "evaluate",
+    "features",
+    "landing_errors",
     "metrics",
     "predict_chunked",
-    "landing_errors",
     "refine",
+    "targets",
+    "train",
 ]
 
 PARAMETERISATIONS = ("similarity", "planar", "cartesian")
 """GMR parameterisations: see the module docstring."""
 
+DEFAULT_PARAMETERISATION = "similarity"
+"""``train``'s parameterisation (the shipped model's; ``docs/throwing_map.md`` says why)."""
+
+DEFAULT_N_COMPONENTS = 40
+"""``train``'s number of Gaussian components K when none is given."""
+
 DOMAIN_TOL = 1e-6
 """Relative tolerance of the domain checks (eta, reach, cone)."""
+
+EVAL_CHUNK_SIZE = 65536
+"""Rows per jitted call of ``landing_errors``, ``predict_chunked`` and ``evaluate``."""
+
+REFINE_MAX_ITERATIONS = 3
+"""``refine``'s default budget of Newton steps (each one rollout with 2 or 3 tangents)."""
+
+REFINE_TOL = 1e-3
+"""``refine``'s default landing error (m) below which a release counts as converged."""
+
+_TINY = 1e-30
+"""Floor of squared lengths under a square root or in a denominator (finite at the origin)."""
+
+_MIN_LOG_WEIGHT = -80.0
+"""Floor of a component's log-weight relative to the largest log-normaliser in the fused GMR
+sums: a query far from every component (out of domain) stays finite instead of 0 / 0."""
+
+_REFINE_REG = 1e-12
+"""Relative Tikhonov term of ``refine``'s 2 x 2 solves (singular Jacobians stay solvable)."""
+
+_REFINE_LIFT = 0.03
+"""A velocity below the target plane gets ``v_z`` raised by this fraction of its speed ..."""
+
+_REFINE_LIFT_MARGIN = 1.05
+"""... and to at least this factor times the drag-free vertical speed that reaches the plane."""
+
+_REFINE_BACKTRACK = 0.5
+"""A rejected Newton step halves the next one."""
 
 _FORMAT = "jaxtoss.throwing_map"  # the file format's name (kept when the module moved)
 _VERSION = 1
@@ -102,7 +152,7 @@ _N_OUT = {"similarity": 2, "planar": 2, "cartesian": 3}
 # Coordinate changes (one point; vmapped at the edge)
 
 
-def _safe_sqrt(a, floor=1e-30):
+def _safe_sqrt(a, floor=_TINY):
     return jnp.sqrt(jnp.maximum(a, floor))
 
 
@@ -153,6 +203,8 @@ def _decode_one(parameterisation, x, y):
 def features(parameterisation: str, relative_landing, eta) -> jax.Array:
     """GMR input of a parameterisation.
 
+    Broadcasts over leading batch dimensions.
+
     Args:
       parameterisation: one of ``PARAMETERISATIONS``.
       relative_landing: (..., 3) landing point relative to the release point (m).
@@ -162,13 +214,15 @@ def features(parameterisation: str, relative_landing, eta) -> jax.Array:
       (..., D_in) raw (unstandardised) GMR inputs.
     """
     _check_parameterisation(parameterisation)
-    x, eta, batch = _broadcast(relative_landing, eta)
-    out = jax.vmap(functools.partial(_features_one, parameterisation))(x, eta)
-    return out.reshape(batch + out.shape[-1:])
+    x, eta = _as_arrays(relative_landing, eta)
+    kernel = jax.jit(functools.partial(_features_one, parameterisation))
+    return broadcast_apply(kernel, (x, eta), (1, 0))
 
 
 def targets(parameterisation: str, relative_landing, eta, velocity) -> jax.Array:
     """GMR output of a parameterisation (what the training data become).
+
+    Broadcasts over leading batch dimensions.
 
     Args:
       parameterisation: one of ``PARAMETERISATIONS``.
@@ -180,10 +234,10 @@ def targets(parameterisation: str, relative_landing, eta, velocity) -> jax.Array
       (..., D_out) raw GMR outputs.
     """
     _check_parameterisation(parameterisation)
-    x, eta, batch = _broadcast(relative_landing, eta)
-    v = jnp.broadcast_to(jnp.asarray(velocity, x.dtype), batch + (3,)).reshape(-1, 3)
-    out = jax.vmap(functools.partial(_targets_one, parameterisation))(x, eta, v)
-    return out.reshape(batch + out.shape[-1:])
+    x, eta = _as_arrays(relative_landing, eta)
+    kernel = jax.jit(functools.partial(_targets_one, parameterisation))
+    return broadcast_apply(kernel, (x, eta, jnp.asarray(velocity, x.dtype)), (1, 0, 1),
+                           fills=(_PAD_POINT, 0.0, _PAD_POINT))
 
 
 # --------------------------------------------------------------------------------------------
@@ -306,19 +360,15 @@ class ThrowingMap:
                             cone_half_angle=cone, info=meta.get("info", {}))
 
     def save(self, path: str | os.PathLike) -> pathlib.Path:
-        """Write the map to ``.npz`` (GMM, scaling, domain, info as JSON). Returns the path."""
-        path = pathlib.Path(path)
-        if path.suffix != ".npz":
-            path = path.with_name(path.name + ".npz")
+        """Write the map to ``.npz`` (GMM, scaling, domain, info as JSON; atomically, through
+        ``jaxtoss.resources.write_npz``). Returns the path."""
         meta = {"format": _FORMAT, "version": _VERSION, "parameterisation": self.parameterisation,
                 "eta_range": list(self.eta_range), "reach_range": list(self.reach_range),
                 "cone_half_angle": self.cone_half_angle, "info": self.info}
         gmm = self.gmm()
-        arrays = {k: np.asarray(getattr(self, k)) for k in _ARRAY_KEYS}
-        np.savez(path, weights=np.asarray(gmm.weights), means=np.asarray(gmm.means),
-                 covariances=np.asarray(gmm.covariances), meta=np.asarray(json.dumps(meta)),
-                 **arrays)
-        return path
+        return write_npz(path, {"weights": gmm.weights, "means": gmm.means,
+                                "covariances": gmm.covariances, "meta": json.dumps(meta),
+                                **{k: getattr(self, k) for k in _ARRAY_KEYS}})
 
     def gmm(self) -> mixture.GMM:
         """The joint GMM over standardised ``[inputs, outputs]`` (what ``save`` writes)."""
@@ -347,8 +397,39 @@ class ThrowingMap:
 
     # ---- queries ---------------------------------------------------------------------------
 
+    def eta_in_range(self, eta) -> jax.Array:
+        """Whether eta lies in the trained ``eta_range`` (tolerance ``DOMAIN_TOL`` relative):
+        the one eta-range check of jaxtoss (the release solver and the planner use it).
+
+        Broadcasts over leading batch dimensions (elementwise); jit-compatible, never raises.
+
+        Args:
+          eta: (...,) drag parameter (1/m).
+
+        Returns:
+          (...,) bool, False for non-finite eta.
+        """
+        lo, hi = self.eta_range
+        tol = DOMAIN_TOL * max(1.0, abs(hi))
+        eta = jnp.asarray(eta)
+        return jnp.isfinite(eta) & (eta >= lo - tol) & (eta <= hi + tol)
+
+    def check_eta(self, eta) -> None:
+        """Raise ``ValueError`` naming ``eta`` when it is non-finite or outside ``eta_range``
+        (``eta_in_range``); a no-op on traced values."""
+        if is_traced(eta):
+            return
+        check_array("eta", eta)
+        if not np.all(np.asarray(self.eta_in_range(np.asarray(eta, dtype=float)))):
+            e = np.asarray(eta, dtype=float)
+            lo, hi = self.eta_range
+            raise ValueError(f"eta: values must lie in the trained range [{lo:g}, {hi:g}] 1/m, "
+                             f"got [{float(e.min()):.6g}, {float(e.max()):.6g}]")
+
     def in_domain(self, relative_landing, eta) -> jax.Array:
         """Whether queries lie in the trained domain (jit-compatible; never raises on values).
+
+        Broadcasts over leading batch dimensions.
 
         Args:
           relative_landing: (..., 3) landing points relative to the release point (m).
@@ -358,8 +439,8 @@ class ThrowingMap:
           (...,) bool: finite, eta in ``eta_range``, reach in ``reach_range`` and direction
           within ``cone_half_angle`` of +x (each with relative tolerance ``DOMAIN_TOL``).
         """
-        x, e, batch = _broadcast(relative_landing, eta)
-        return _in_domain_flat(self, x, e).reshape(batch)
+        x, e = _as_arrays(relative_landing, eta)
+        return _in_domain(self, x, e)
 
     def check(self, relative_landing, eta) -> None:
         """Raise ``ValueError`` (naming the argument) for queries outside the trained domain.
@@ -369,15 +450,10 @@ class ThrowingMap:
         if is_traced(relative_landing, eta):
             return
         check_array("relative_landing", relative_landing, last_dims=(3,))
-        check_array("eta", eta)
-        e = np.asarray(eta, dtype=float)
-        lo, hi = self.eta_range
-        tol = DOMAIN_TOL * max(1.0, abs(hi))
-        if np.any(e < lo - tol) or np.any(e > hi + tol):
-            raise ValueError(f"eta: values must lie in the trained range [{lo:g}, {hi:g}] 1/m, "
-                             f"got [{float(e.min()):.6g}, {float(e.max()):.6g}]")
+        self.check_eta(eta)
         x = np.asarray(relative_landing, dtype=float)
-        ok = np.asarray(self.in_domain(x, np.clip(e, lo, hi)))
+        ok = np.asarray(self.in_domain(x, np.clip(np.asarray(eta, dtype=float),
+                                                  *self.eta_range)))
         if not np.all(ok):
             bad = x.reshape(-1, 3)[~np.broadcast_to(ok, np.broadcast_shapes(
                 ok.shape, x.shape[:-1])).reshape(-1)][0]
@@ -389,6 +465,8 @@ class ThrowingMap:
 
     def predict(self, relative_landing, eta) -> jax.Array:
         """Release velocity ``v_r(x_bar, eta)`` (Eq. 9 / 43).
+
+        Broadcasts over leading batch dimensions.
 
         Args:
           relative_landing: (..., 3) landing point minus release point (m).
@@ -403,34 +481,36 @@ class ThrowingMap:
             ``query`` for the flag).
         """
         self.check(relative_landing, eta)
-        x, e, batch = _broadcast(relative_landing, eta)
-        return _predict_flat(self, x, e).reshape(batch + (3,))
+        x, e = _as_arrays(relative_landing, eta)
+        return _predict(self, x, e)
 
     def jacobian(self, relative_landing, eta) -> jax.Array:
         """``dv_r / dx_bar`` (``J_vr`` of Eq. 11), shape (..., 3, 3); rows v, columns x_bar.
 
-        Same arguments and errors as ``predict``.
+        Broadcasts over leading batch dimensions. Same arguments and errors as ``predict``.
         """
         return self.predict_and_jacobian(relative_landing, eta)[1]
 
     def predict_and_jacobian(self, relative_landing, eta) -> tuple[jax.Array, jax.Array]:
         """``(predict (..., 3), jacobian (..., 3, 3))`` in one pass (what an optimiser wants).
 
-        The GMR Jacobian is the closed form of Eq. 44-51 (``mixture.regress_with_jacobian``),
-        chained with the autodiff Jacobians of the coordinate changes. Same arguments and errors
-        as ``predict``.
+        Broadcasts over leading batch dimensions. The GMR Jacobian is the closed form of
+        Eq. 44-51 (``mixture.regress_with_jacobian``), chained with the autodiff Jacobians of
+        the coordinate changes. Same arguments and errors as ``predict``.
         """
         self.check(relative_landing, eta)
-        x, e, batch = _broadcast(relative_landing, eta)
-        v, jac = _predict_jac_flat(self, x, e)
-        return v.reshape(batch + (3,)), jac.reshape(batch + (3, 3))
+        x, e = _as_arrays(relative_landing, eta)
+        return _predict_jac(self, x, e)
 
     def query(self, relative_landing, eta) -> tuple[jax.Array, jax.Array]:
-        """``(velocity (..., 3), in_domain (...,))``; never raises on values (jit-friendly)."""
+        """``(velocity (..., 3), in_domain (...,))``; never raises on values (jit-friendly).
+
+        Broadcasts over leading batch dimensions. Out of the domain the velocity is the
+        model's extrapolation (finite); for non-finite input it is ``inf`` (no query exists).
+        """
         check_array("relative_landing", relative_landing, last_dims=(3,), finite=False)
-        x, e, batch = _broadcast(relative_landing, eta)
-        v, ok = _query_flat(self, x, e)
-        return v.reshape(batch + (3,)), ok.reshape(batch)
+        x, e = _as_arrays(relative_landing, eta)
+        return _query(self, x, e)
 
 
 @functools.lru_cache(maxsize=2)
@@ -445,17 +525,18 @@ def _check_parameterisation(p):
         raise ValueError(f"parameterisation: expected one of {PARAMETERISATIONS}, got {p!r}")
 
 
-def _broadcast(relative_landing, eta):
-    """-> x (n, 3), eta (n,), batch shape; dtype: promotion of the inputs, at least float32."""
+def _as_arrays(relative_landing, eta):
+    """The query's arrays in their common dtype: promotion of the inputs, at least float32."""
     x = jnp.asarray(relative_landing)
     e = jnp.asarray(eta)
     dtype = jnp.result_type(x, e, jnp.float32)
     if not jnp.issubdtype(dtype, jnp.floating):
         dtype = jnp.result_type(float)
-    batch = jnp.broadcast_shapes(x.shape[:-1], e.shape)
-    x = jnp.broadcast_to(x.astype(dtype), batch + (3,)).reshape(-1, 3)
-    e = jnp.broadcast_to(e.astype(dtype), batch).reshape(-1)
-    return x, e, batch
+    return x.astype(dtype), e.astype(dtype)
+
+
+_PAD_POINT = (1.0, 0.0, 0.0)
+"""A padding row's landing point (in the domain of every trained map: 1 m along +x)."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -489,7 +570,7 @@ def _gmr_sums(g: mixture.GMRModel, x, with_jacobian: bool):
     z = _dot_last(whiten, xc) - g.whitened_mean  # (K, D_in)
     logit = g.inputs.log_norm - 0.5 * _dot_last(z, z)  # log(alpha^k N^k), Eq. 46
     mu = _dot_last(g.gain, xc) + g.offset_at_center  # (K, D_out), c^k + S^k x (Eq. 44)
-    k, d_out = mu.shape
+    k = mu.shape[0]
     cols = [jnp.ones_like(logit)[:, None], mu]
     if with_jacobian:
         grad = -_dot_last(jnp.swapaxes(whiten, -1, -2), z[:, None, :])  # -Sigma^-1 (x - mu)
@@ -497,7 +578,7 @@ def _gmr_sums(g: mixture.GMRModel, x, with_jacobian: bool):
     # Shift by the largest log-normaliser (a constant, >= every logit) instead of the running
     # max, which would cost two more reductions; the floor keeps a query far from every
     # component (out of domain) finite instead of 0 / 0.
-    w = jnp.exp(jnp.maximum(logit - jnp.max(g.inputs.log_norm), -80.0))
+    w = jnp.exp(jnp.maximum(logit - jnp.max(g.inputs.log_norm), _MIN_LOG_WEIGHT))
     sums = jnp.sum(w[:, None] * jnp.concatenate(cols, axis=-1), axis=0)
     return sums[1:] / sums[0]
 
@@ -560,7 +641,7 @@ def _predict_jac_similarity(tm: ThrowingMap, x, eta):
     d_delta = jy[1, 0] * d_alpha + jy[1, 1] * d_s
     r2 = r * r
     d_phi = jnp.stack([-x[1] / r2, x[0] / r2, jnp.zeros_like(r)])
-    rz = jnp.maximum(rho + z, 1e-30)
+    rz = jnp.maximum(rho + z, _TINY)
     speed = _safe_sqrt(GRAVITY * rz) * jnp.exp(0.5 * u)
     d_speed = speed * (0.5 * (e_rho + jnp.array([0.0, 0.0, 1.0], x.dtype)) / rz + 0.5 * d_u)
     theta = 0.25 * math.pi + 0.5 * alpha + delta
@@ -579,10 +660,7 @@ def _value_and_jacfwd(fn, x):
 
 
 def _in_domain_one(tm: ThrowingMap, x, eta):
-    finite = jnp.all(jnp.isfinite(x)) & jnp.isfinite(eta)
-    lo, hi = tm.eta_range
-    tol = DOMAIN_TOL * max(1.0, abs(hi))
-    ok = finite & (eta >= lo - tol) & (eta <= hi + tol)
+    ok = jnp.all(jnp.isfinite(x)) & tm.eta_in_range(eta)
     rho = jnp.sqrt(jnp.sum(x * x))
     r_lo, r_hi = tm.reach_range
     ok &= (rho >= r_lo * (1 - DOMAIN_TOL)) & (rho <= r_hi * (1 + DOMAIN_TOL))
@@ -594,42 +672,53 @@ def _cast(tm: ThrowingMap, dtype) -> ThrowingMap:
     return tm if tm.dtype == dtype else tm.astype(dtype)
 
 
-@jax.jit
-def _predict_flat(tm, x, eta):
+def _over_queries(kernel, tm: ThrowingMap, x, eta):
+    """A single-point kernel of (tm, x (3,), eta ()) over the queries' leading dimensions, the
+    map cast to the queries' precision (never below its own)."""
     tm = _cast(tm, jnp.result_type(tm.dtype, x.dtype))
-    return jax.vmap(functools.partial(_predict_one, tm))(x.astype(tm.dtype), eta.astype(tm.dtype))
+    args = (x.astype(tm.dtype), eta.astype(tm.dtype))
+    return broadcast_apply(functools.partial(kernel, tm), args, (1, 0))
 
 
 @jax.jit
-def _predict_jac_flat(tm, x, eta):
-    tm = _cast(tm, jnp.result_type(tm.dtype, x.dtype))
-    return jax.vmap(functools.partial(_predict_jac_one, tm))(x.astype(tm.dtype),
-                                                             eta.astype(tm.dtype))
+def _predict(tm, x, eta):
+    return _over_queries(_predict_one, tm, x, eta)
 
 
 @jax.jit
-def _in_domain_flat(tm, x, eta):
-    return jax.vmap(functools.partial(_in_domain_one, tm))(x, eta)
+def _predict_jac(tm, x, eta):
+    return _over_queries(_predict_jac_one, tm, x, eta)
 
 
 @jax.jit
-def _query_flat(tm, x, eta):
-    ok = _in_domain_flat(tm, x, eta)
-    xs = jnp.where(jnp.all(jnp.isfinite(x), axis=-1, keepdims=True), x, 1.0)
-    es = jnp.where(jnp.isfinite(eta), eta, 0.0)
-    v = _predict_flat(tm, xs, es)
-    finite = jnp.all(jnp.isfinite(x), axis=-1) & jnp.isfinite(eta)
-    return jnp.where(finite[:, None], v, jnp.nan), ok
+def _in_domain(tm, x, eta):
+    return broadcast_apply(functools.partial(_in_domain_one, tm), (x, eta), (1, 0))
+
+
+def _query_one(tm: ThrowingMap, x, eta):
+    finite = jnp.all(jnp.isfinite(x)) & jnp.isfinite(eta)
+    v = _predict_one(tm, jnp.where(finite, x, jnp.asarray(_PAD_POINT, x.dtype)),
+                     jnp.where(finite, eta, 0.0))
+    return jnp.where(finite, v, jnp.inf), _in_domain_one(tm, x, eta)
+
+
+@jax.jit
+def _query(tm, x, eta):
+    return _over_queries(_query_one, tm, x, eta)
 
 
 # --------------------------------------------------------------------------------------------
 # Training and evaluation
 
 
-def train(relative_landing, eta, velocity, key, *, parameterisation: str = "similarity",
-          n_components: int | Sequence[int] = 40, eta_range=None, reach_range=None,
-          cone_half_angle=None, info=None, **fit_kwargs) -> tuple[ThrowingMap, mixture.BICResult]:
+def train(relative_landing, eta, velocity, key, *,
+          parameterisation: str = DEFAULT_PARAMETERISATION,
+          n_components: int | Sequence[int] = DEFAULT_N_COMPONENTS, eta_range=None,
+          reach_range=None, cone_half_angle=None, info=None,
+          em: mixture.EMConfig | None = None) -> tuple[ThrowingMap, mixture.BICResult]:
     """Fit a throwing map to minimum-speed solutions (EM on standardised GMR data).
+
+    One data set (not batched).
 
     Args:
       relative_landing: (M, 3) landing points relative to the release point (m).
@@ -641,8 +730,7 @@ def train(relative_landing, eta, velocity, key, *, parameterisation: str = "simi
       eta_range, reach_range: trained domain ``(low, high)``; default: the data's range.
       cone_half_angle: trained cone about +x (rad); default: the data's widest direction.
       info: dict stored in the model (training configuration, metrics).
-      **fit_kwargs: passed to ``mixture.select_bic`` / ``mixture.fit`` (max_iter, tol,
-        reg_covar, n_init, kmeans_iter, chunk_size, sample_weight).
+      em: EM settings of ``mixture.select_bic``; None: ``mixture.EMConfig()``.
 
     Returns:
       ``(ThrowingMap, mixture.BICResult)``.
@@ -660,7 +748,7 @@ def train(relative_landing, eta, velocity, key, *, parameterisation: str = "simi
     scale = np.where(scale > 0, scale, 1.0)
     std = ((data - loc) / scale).astype(x.dtype)
     cands = (n_components,) if isinstance(n_components, int | np.integer) else n_components
-    gmm, res = mixture.select_bic(std, cands, key, **fit_kwargs)
+    gmm, res = mixture.select_bic(std, cands, key, config=em)
     d_in = f.shape[-1]
     rho = np.linalg.norm(x, axis=-1)
     if eta_range is None:
@@ -676,9 +764,11 @@ def train(relative_landing, eta, velocity, key, *, parameterisation: str = "simi
     return tm, res
 
 
-def landing_errors(relative_landing, eta, velocity, *, chunk_size=65536, step=DEFAULT_STEP,
-                   max_time=DEFAULT_MAX_TIME) -> tuple[np.ndarray, np.ndarray]:
+def landing_errors(relative_landing, eta, velocity, *, chunk_size=EVAL_CHUNK_SIZE,
+                   step=DEFAULT_STEP, max_time=DEFAULT_MAX_TIME) -> tuple[np.ndarray, np.ndarray]:
     """Landing error of releases from the origin onto the target's plane (exact model, Eq. 8).
+
+    One data set (rows, not batched), in chunks.
 
     Args:
       relative_landing: (M, 3) targets (m). eta: (M,) drag parameter. velocity: (M, 3).
@@ -701,8 +791,11 @@ def landing_errors(relative_landing, eta, velocity, *, chunk_size=65536, step=DE
     return err, np.linalg.norm(err, axis=-1)
 
 
-def predict_chunked(tm: ThrowingMap, relative_landing, eta, *, chunk_size: int = 65536):
+def predict_chunked(tm: ThrowingMap, relative_landing, eta, *,
+                    chunk_size: int = EVAL_CHUNK_SIZE):
     """``tm.predict`` without domain checks, in chunks (for large evaluation sets).
+
+    One data set (rows, not batched).
 
     Args:
       tm: the map. relative_landing: (M, 3). eta: (M,). chunk_size: rows per jitted call.
@@ -712,14 +805,15 @@ def predict_chunked(tm: ThrowingMap, relative_landing, eta, *, chunk_size: int =
     """
     x = np.asarray(relative_landing)
     e = np.broadcast_to(np.asarray(eta), x.shape[:1])
-    out = [np.asarray(_predict_flat(tm, jnp.asarray(x[s:s + chunk_size]),
-                                    jnp.asarray(e[s:s + chunk_size])))
+    out = [np.asarray(_predict(tm, *_as_arrays(x[s:s + chunk_size], e[s:s + chunk_size])))
            for s in range(0, len(x), chunk_size)]
     return np.concatenate(out) if out else np.zeros((0, 3), x.dtype)
 
 
 def metrics(predicted, velocity, landing_distance=None) -> dict:
     """Accuracy summary of predicted against exact release velocities.
+
+    One data set (rows, not batched).
 
     Args:
       predicted: (M, 3) predicted velocities (m/s).
@@ -738,7 +832,7 @@ def metrics(predicted, velocity, landing_distance=None) -> dict:
     dv = pred - v
     norm = np.linalg.norm(dv, axis=-1)
     out = {
-        "n": int(len(v)),
+        "n": len(v),
         "velocity_rmse": float(np.sqrt(np.mean(norm**2))),
         "velocity_rmse_xyz": [float(a) for a in np.sqrt(np.mean(dv**2, axis=0))],
         "velocity_error_p99": float(np.percentile(norm, 99)),
@@ -761,8 +855,10 @@ def metrics(predicted, velocity, landing_distance=None) -> dict:
 
 
 def evaluate(tm: ThrowingMap, relative_landing, eta, velocity, *, landing: bool = True,
-             chunk_size: int = 65536) -> dict:
+             chunk_size: int = EVAL_CHUNK_SIZE) -> dict:
     """Held-out metrics of a map against exact minimum-speed solutions.
+
+    One data set (rows, not batched).
 
     Args:
       tm: the map.
@@ -800,10 +896,13 @@ class RefineResult(NamedTuple):
     converged: jax.Array
 
 
-def refine(relative_landing, eta, velocity, *, iterations: int = 3, tol: float = 1e-3,
-           mode: str = "horizontal", step: float = DEFAULT_STEP,
+def refine(relative_landing, eta, velocity, *, max_iterations: int = REFINE_MAX_ITERATIONS,
+           tol: float = REFINE_TOL, mode: str = "horizontal", step: float = DEFAULT_STEP,
            max_time: float = DEFAULT_MAX_TIME) -> RefineResult:
     """Newton steps on the landing error through the differentiable rollout (Eq. 8).
+
+    Broadcasts over leading batch dimensions (a single-target kernel under
+    ``jaxtoss._batching.broadcast_apply``); jit/vmap compatible.
 
     The release is at the origin, the target at ``relative_landing``; the landing point is where
     the flight first descends through the target's plane (``projectile.landing``), and ``e`` is
@@ -820,14 +919,16 @@ def refine(relative_landing, eta, velocity, *, iterations: int = 3, tol: float =
     A step is accepted only when the flight still reaches the plane and the error decreases;
     otherwise its length is halved for the next iteration. A velocity that does not reach the
     plane at all gets ``v_z <- max(v_z + 0.03 |v|, 1.05 sqrt(2 g z))`` per iteration until it
-    does. Jit/vmap compatible.
+    does (``_REFINE_LIFT``, ``_REFINE_LIFT_MARGIN``). The steps stop as soon as the landing
+    error is at most ``tol`` (or after ``max_iterations``).
 
     Args:
       relative_landing: (..., 3) target relative to the release point (m).
       eta: (...,) drag parameter (1/m).
       velocity: (..., 3) initial release velocity, e.g. ``ThrowingMap.predict`` (m/s).
-      iterations: static number of Newton steps (each costs one rollout with 2 or 3 tangents).
-      tol: landing error (m) below which a result counts as converged.
+      max_iterations: static budget of Newton steps (each costs one rollout with 2 or 3
+        tangents).
+      tol: landing error (m) at which a target counts as converged.
       mode: static, ``"horizontal"`` or ``"least_norm"``.
       step, max_time: rollout settings of ``projectile.landing``.
 
@@ -835,81 +936,88 @@ def refine(relative_landing, eta, velocity, *, iterations: int = 3, tol: float =
       ``RefineResult`` with the broadcast batch shape.
 
     Raises:
-      ValueError: in eager mode, wrong shapes, non-finite values or an unknown ``mode``.
+      ValueError: in eager mode, wrong shapes, non-finite values, an unknown ``mode`` or a
+        ``max_iterations`` below 0.
     """
     if mode not in ("horizontal", "least_norm"):
         raise ValueError(f"mode: expected 'horizontal' or 'least_norm', got {mode!r}")
+    if not (isinstance(max_iterations, int | np.integer) and max_iterations >= 0):
+        raise ValueError(f"max_iterations: expected an int >= 0, got {max_iterations!r}")
     check_array("relative_landing", relative_landing, last_dims=(3,))
     check_array("velocity", velocity, last_dims=(3,))
     check_array("eta", eta)
-    x = jnp.asarray(relative_landing)
-    v = jnp.asarray(velocity)
-    e = jnp.asarray(eta)
+    x, v, e = (jnp.asarray(a) for a in (relative_landing, velocity, eta))
     dtype = jnp.result_type(x, v, e, jnp.float32)
-    batch = jnp.broadcast_shapes(x.shape[:-1], v.shape[:-1], e.shape)
-    x = jnp.broadcast_to(x.astype(dtype), batch + (3,)).reshape(-1, 3)
-    v = jnp.broadcast_to(v.astype(dtype), batch + (3,)).reshape(-1, 3)
-    e = jnp.broadcast_to(e.astype(dtype), batch).reshape(-1)
-    vel, err, ok = _refine_flat(x, e, v, jnp.asarray(tol, dtype), iterations=int(iterations),
-                                n_free=2 if mode == "horizontal" else 3, step=step,
-                                max_time=max_time)
-    return RefineResult(vel.reshape(batch + (3,)), err.reshape(batch), ok.reshape(batch))
+    kernel = functools.partial(_refine_kernel, max_iterations=int(max_iterations),
+                               n_free=2 if mode == "horizontal" else 3, step=step,
+                               max_time=max_time)
+    args = (x.astype(dtype), e.astype(dtype), v.astype(dtype), jnp.asarray(tol, dtype))
+    return broadcast_apply(kernel, args, (1, 0, 1, 0), fills=(_PAD_POINT, 0.0, (2.5, 0.0, 2.5),
+                                                              REFINE_TOL))
 
 
 @highest_precision
 def _landing_with_jacobian(x, eta, v, n_free, step, max_time):
-    """x, v: (n, 3), eta: (n,) -> horizontal error (n, 2), its Jacobian with respect to the
-    first ``n_free`` velocity components (n, 2, n_free), reached (n,)."""
+    """One target x (3,), eta (), velocity v (3,) -> horizontal error (2,), its Jacobian with
+    respect to the first ``n_free`` velocity components (2, n_free), reached ()."""
 
-    def land(v):
-        lnd = landing(jnp.zeros_like(x), v, eta, x[:, 2], step=step, max_time=max_time)
-        return lnd.position[:, :2] - x[:, :2]
+    def land(v_free):
+        lnd = landing(jnp.zeros_like(x), v.at[:n_free].set(v_free), eta, x[2], step=step,
+                      max_time=max_time, early_exit=True)
+        return lnd.position[:2] - x[:2], lnd.reached
 
-    err, lin = jax.linearize(land, v)
-    eye = jnp.eye(3, dtype=v.dtype)[:n_free]
-    cols = jax.vmap(lambda t: lin(jnp.broadcast_to(t, v.shape)))(eye)  # (n_free, n, 2)
-    jac = jnp.moveaxis(cols, 0, -1)
-    reached = jnp.all(jnp.isfinite(err), axis=-1)
-    return (jnp.where(reached[:, None], err, 0.0), jnp.where(reached[:, None, None], jac, 0.0),
-            reached)
+    err, jac, reached = _value_jac_aux(land, v[:n_free])
+    return jnp.where(reached, err, 0.0), jnp.where(reached, jac, 0.0), reached
 
 
-@functools.partial(jax.jit, static_argnames=("iterations", "n_free", "step", "max_time"))
+def _value_jac_aux(fn, x):
+    """``(fn(x)[0], d fn(x)[0] / dx, fn(x)[1])`` by forward mode (one pass)."""
+    def with_value(x):
+        value, aux = fn(x)
+        return value, (value, aux)
+
+    jac, (value, aux) = jax.jacfwd(with_value, has_aux=True)(x)
+    return value, jac, aux
+
+
+@functools.partial(jax.jit, static_argnames=("max_iterations", "n_free", "step", "max_time"))
 @highest_precision
-def _refine_flat(x, eta, v, tol, *, iterations, n_free, step, max_time):
+def _refine_kernel(x, eta, v, tol, *, max_iterations, n_free, step, max_time):
+    """One target: x (3,), eta (), v (3,), tol () -> ``RefineResult`` of one release."""
     err, jac, reached = _landing_with_jacobian(x, eta, v, n_free, step, max_time)
-    dist = jnp.where(reached, jnp.linalg.norm(err, axis=-1), jnp.inf)
-    lam = jnp.ones_like(eta)
+    dist = jnp.where(reached, jnp.linalg.norm(err), jnp.inf)
     eye2 = jnp.eye(2, dtype=v.dtype)
 
-    def body(_, carry):
-        v, err, jac, reached, dist, lam = carry
+    def cond(carry):
+        _, _, _, reached, dist, _, it = carry
+        return (it < max_iterations) & ~(reached & (dist <= tol))
+
+    def body(carry):
+        v, err, jac, reached, dist, lam, it = carry
         if n_free == 2:  # J (2 x 2) d(v_x, v_y) = -e
-            a = jac + 1e-12 * eye2 * jnp.max(jnp.abs(jac), axis=(-2, -1))[:, None, None]
-            dv = -jnp.linalg.solve(a, err[..., None])[..., 0]
-            dv = jnp.concatenate([dv, jnp.zeros_like(dv[:, :1])], axis=-1)
+            a = jac + _REFINE_REG * eye2 * jnp.max(jnp.abs(jac))
+            dv = jnp.concatenate([-jnp.linalg.solve(a, err), jnp.zeros_like(err[:1])])
         else:  # least norm: dv = -J^T (J J^T)^-1 e
-            jjt = jac @ jnp.swapaxes(jac, -1, -2)
-            jjt = jjt + 1e-12 * eye2 * jnp.trace(jjt, axis1=-2, axis2=-1)[:, None, None]
-            w = jnp.linalg.solve(jjt, err[..., None])[..., 0]
-            dv = -jnp.einsum("nij,ni->nj", jac, w)
-        dv = jnp.where(jnp.all(jnp.isfinite(dv), axis=-1, keepdims=True), dv, 0.0)
-        # Below the plane: at least the drag-free vertical speed that reaches it, +5 %.
-        vz_min = 1.05 * jnp.sqrt(2.0 * GRAVITY * jnp.maximum(x[:, 2], 0.0))
-        vz_lift = jnp.maximum(v[:, 2] + 0.03 * jnp.linalg.norm(v, axis=-1), vz_min)
-        cand = jnp.where(reached[:, None], v + lam[:, None] * dv, v.at[:, 2].set(vz_lift))
+            jjt = jac @ jac.T
+            jjt = jjt + _REFINE_REG * eye2 * jnp.trace(jjt)
+            dv = -jac.T @ jnp.linalg.solve(jjt, err)
+        dv = jnp.where(jnp.all(jnp.isfinite(dv)), dv, 0.0)
+        # Below the plane: at least the drag-free vertical speed that reaches it, with margin.
+        vz_min = _REFINE_LIFT_MARGIN * jnp.sqrt(2.0 * GRAVITY * jnp.maximum(x[2], 0.0))
+        vz_lift = jnp.maximum(v[2] + _REFINE_LIFT * jnp.linalg.norm(v), vz_min)
+        cand = jnp.where(reached, v + lam * dv, v.at[2].set(vz_lift))
         c_err, c_jac, c_reached = _landing_with_jacobian(x, eta, cand, n_free, step, max_time)
-        c_dist = jnp.where(c_reached, jnp.linalg.norm(c_err, axis=-1), jnp.inf)
+        c_dist = jnp.where(c_reached, jnp.linalg.norm(c_err), jnp.inf)
         take = c_reached & ((c_dist < dist) | ~reached)
         grow = (~reached) & (~c_reached)  # still below the plane: keep lifting
 
         def keep(a, b):
-            return jnp.where(take.reshape(take.shape + (1,) * (a.ndim - 1)), a, b)
+            return jnp.where(take, a, b)
 
-        v_next = jnp.where(grow[:, None], cand, keep(cand, v))
+        v_next = jnp.where(grow, cand, keep(cand, v))
         return (v_next, keep(c_err, err), keep(c_jac, jac), take | reached,
-                keep(c_dist, dist), jnp.where(take | grow, 1.0, 0.5 * lam))
+                keep(c_dist, dist), jnp.where(take | grow, 1.0, _REFINE_BACKTRACK * lam), it + 1)
 
-    carry = (v, err, jac, reached, dist, lam)
-    v, err, jac, reached, dist, lam = jax.lax.fori_loop(0, iterations, body, carry)
-    return v, dist, reached & (dist <= tol)
+    carry = (v, err, jac, reached, dist, jnp.ones((), v.dtype), jnp.zeros((), jnp.int32))
+    v, _, _, reached, dist, _, _ = jax.lax.while_loop(cond, body, carry)
+    return RefineResult(v, dist, reached & (dist <= tol))

@@ -10,13 +10,14 @@ Sec. 6.2 item 1).
 within ``[min_time, horizon]``, of highest tossable likelihood ``P(x | M_toss)`` (Eq. 30); it is
 tossable when that likelihood reaches the workspace threshold ``delta_toss``. The path is
 sampled on ``n_samples`` times; the best sample is refined by golden-section search on the
-bracket of its two neighbours, then polished by Newton steps on the score's time derivative
+bracket of its two neighbours (``jaxtoss.flight.shooting.golden_section_max``, the one
+golden-section search of jaxtoss), then polished by Newton steps on the score's time derivative
 (jax autodiff), so the answer does not depend on the sampling grid (for a likelihood unimodal
 within one grid step around the best sample). Golden section alone stalls at about
-``sqrt(eps)`` (comparisons of likelihoods near a maximum: ~1e-4 m along the path in float32);
-the Newton steps bring it to the rounding level (tests: 2e-6 s in float32, 1e-12 s in
-float64). The paper describes the target by a set of points; pass their offsets from the
-target centre as ``offsets`` and the score is their mean likelihood.
+``sqrt(eps)`` in time (comparisons of likelihoods near a maximum); the Newton steps bring it
+to the rounding level (the accuracy reached is in the tests and ``docs/workspace.md``). The
+paper describes the target by a set of points; pass their offsets from the target centre as
+``offsets`` and the score is their mean likelihood.
 
 ``state_to_go`` (Eq. 32-37): the interception happens at ``t_* = t_r + dt_ff`` (Eq. 33), the
 robot taking ``L_r / v_bar^r`` from its start ``t_0`` to the release (Eq. 34-35). The target's
@@ -26,18 +27,28 @@ state-to-go, its position when the robot must start, lies a distance
 ``linear_ds_motion`` estimates ``L_r`` and ``v_bar^r`` (Sec. 6.2 items 2-3) from a stable
 *linear* DS ``xdot = -K (x - x_r)`` from the current position to the release position, with an
 optional speed saturation ``|xdot| <= v_max``, in closed form (the paper forward-integrates it;
-the closed form is that integral, exactly). This is the
-approximation the paper describes for the estimate; the dual-arm modulated DS of Eq. 31 (reach,
-grab and toss) is a later stage (motion). Without saturation the path is the straight segment,
-of length ``|x_0 - x_r| - tol`` up to the stopping distance ``tol``, covered in
-``ln(|x_0 - x_r| / tol) / K`` seconds.
+the closed form is that integral, exactly). This is the approximation the paper describes for
+the estimate; the dual-arm modulated DS of Eq. 31 (reach, grab and toss) is a later stage
+(motion). Without saturation the path is the straight segment, of length ``|x_0 - x_r| - tol``
+up to the stopping distance ``tol``, covered in ``ln(|x_0 - x_r| / tol) / K`` seconds.
+
+Settings: ``InterceptConfig`` (the intercept search) and ``MotionEstimateConfig`` (the linear
+DS) are the one source of the defaults of ``select_intercept`` and ``linear_ds_motion``
+(hashable; static under jit; Hydra structured configs through ``jaxtoss.config``).
 
 Everything is jit-able; bad input yields a status (``InterceptStatus``), never an exception
 inside jit and never a NaN. Eager calls check shapes (``ValueError`` naming the argument);
-non-finite values become ``INVALID_INPUT`` in both modes. One target per call: batch with
-``jax.vmap``. The ``workspace`` is any object with ``.likelihood(x (..., 3)) -> (...)`` and
-``.threshold`` (``jaxtoss.planning.workspace.TossableWorkspace`` or a stand-in); under ``jax.jit`` it
-must be a pytree or be closed over.
+non-finite values become ``INVALID_INPUT`` in both modes. Placeholders of a failed item:
+``Intercept`` and ``StateToGo`` hold zeros (finite: the planner computes with them under its
+status); a ``RobotMotion`` that never arrives (invalid input) has ``duration = inf`` ("not
+reached" is inf) with ``reached`` False.
+
+Batching: ``predict_target`` and ``average_speed`` broadcast over leading batch dimensions
+(``jaxtoss._batching``); ``select_intercept``, ``state_to_go`` and ``linear_ds_motion`` are
+single instance: batch them with ``jax.vmap``. The ``workspace`` is any object with
+``.likelihood(x (..., 3)) -> (...)`` and ``.threshold``
+(``jaxtoss.planning.workspace.TossableWorkspace`` or a stand-in); under ``jax.jit`` it must be
+a pytree or be closed over.
 
 References:
   M. Bombile, A. Billard, "Bimanual dynamic grabbing and tossing of objects onto a moving
@@ -46,31 +57,42 @@ References:
 
 from __future__ import annotations
 
+import dataclasses
 import enum
-import functools
 import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from jaxtoss._batching import broadcast_apply
 from jaxtoss._checks import check_array
 from jaxtoss._precision import highest_precision
+from jaxtoss.flight.shooting import golden_section_max
 from jaxtoss.status import register
 
 __all__ = [
-    "InterceptStatus",
+    "DEFAULT_HORIZON",
+    "DEFAULT_NEWTON_ITERATIONS",
+    "DEFAULT_REFINE_ITERATIONS",
+    "DEFAULT_SAMPLES",
+    "DS_ARRIVAL_TOL",
+    "DS_GAIN",
+    "DS_MAX_SPEED",
+    "DS_MAX_TIME",
+    "STATIONARY_SPEED",
     "Intercept",
-    "StateToGo",
+    "InterceptConfig",
+    "InterceptStatus",
+    "MotionEstimateConfig",
     "RobotMotion",
-    "predict_target",
+    "StateToGo",
     "average_speed",
+    "ds_motion_kernel",
+    "linear_ds_motion",
+    "predict_target",
     "select_intercept",
     "state_to_go",
-    "linear_ds_motion",
-    "ds_motion_kernel",
-    "DEFAULT_HORIZON",
-    "DEFAULT_SAMPLES",
 ]
 
 DEFAULT_HORIZON = 10.0
@@ -79,7 +101,90 @@ DEFAULT_HORIZON = 10.0
 DEFAULT_SAMPLES = 201
 """Samples of the predicted path (before the golden-section refinement)."""
 
-_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+DEFAULT_REFINE_ITERATIONS = 30
+"""Golden-section iterations on the best sample's bracket: the bracket shrinks by 0.618 each,
+to about 1e-6 of a grid step, below float32 resolution of the time."""
+
+DEFAULT_NEWTON_ITERATIONS = 2
+"""Newton steps after the golden section: it leaves ~sqrt(eps) error, two quadratic steps
+reach the rounding level."""
+
+STATIONARY_SPEED = 1e-3
+"""Target speeds at or below this count as standing still (m/s)."""
+
+DS_GAIN = 1.5
+"""Gain K of the linear DS (1/s): the authors' absolute-motion gain (reference setup)."""
+
+DS_MAX_SPEED = 1.15
+"""Speed saturation of the linear DS (m/s): the authors' maximum end-effector speed."""
+
+DS_ARRIVAL_TOL = 0.01
+"""Distance to the release position that counts as arrived (m): a choice (the linear DS only
+approaches exponentially; the paper's toss DS passes the release point at speed)."""
+
+DS_MAX_TIME = 10.0
+"""Longest robot motion counted as arriving (s), the prediction horizon."""
+
+
+@dataclasses.dataclass(frozen=True)
+class InterceptConfig:
+    """Search of the intercept on the target's path (``select_intercept``; hashable settings).
+
+    Attributes:
+      horizon: latest intercept time searched (s).
+      min_time: earliest intercept time searched (s).
+      n_samples: path samples before the golden-section refinement.
+      refine_iterations: golden-section iterations on the best sample's bracket.
+      newton_iterations: Newton steps on the likelihood's time derivative after that.
+      stationary_speed: slower counts as standing still (m/s).
+      robot_origin: (3,) the target recedes when its horizontal distance to this grows (m).
+    """
+
+    horizon: float = DEFAULT_HORIZON
+    min_time: float = 0.0
+    n_samples: int = DEFAULT_SAMPLES
+    refine_iterations: int = DEFAULT_REFINE_ITERATIONS
+    newton_iterations: int = DEFAULT_NEWTON_ITERATIONS
+    stationary_speed: float = STATIONARY_SPEED
+    robot_origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self):
+        object.__setattr__(self, "robot_origin", tuple(float(c) for c in self.robot_origin))
+        if len(self.robot_origin) != 3:
+            raise ValueError(f"robot_origin: expected 3 numbers, got {self.robot_origin!r}")
+        if int(self.n_samples) < 3:
+            raise ValueError(f"n_samples: expected at least 3, got {self.n_samples!r}")
+        for name in ("refine_iterations", "newton_iterations"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"{name}: expected >= 0, got {getattr(self, name)!r}")
+        if not 0 <= self.min_time < self.horizon:
+            raise ValueError(f"min_time, horizon: need 0 <= min_time < horizon, got "
+                             f"{self.min_time!r}, {self.horizon!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class MotionEstimateConfig:
+    """The linear DS that estimates the robot's path to the release (Sec. 6.2, Eq. 35;
+    ``linear_ds_motion``; hashable settings).
+
+    Attributes:
+      gain: DS gain K (1/s).
+      max_speed: speed saturation (m/s); None for none.
+      tol: distance to the release position counted as arrived (m).
+      max_time: longest motion counted as arriving (s).
+    """
+
+    gain: float = DS_GAIN
+    max_speed: float | None = DS_MAX_SPEED
+    tol: float = DS_ARRIVAL_TOL
+    max_time: float = DS_MAX_TIME
+
+    def __post_init__(self):
+        for name in ("gain", "tol", "max_time"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: expected > 0, got {getattr(self, name)!r}")
+        if self.max_speed is not None and not self.max_speed > 0:
+            raise ValueError(f"max_speed: expected > 0 or None, got {self.max_speed!r}")
 
 
 @register({
@@ -155,9 +260,11 @@ class RobotMotion(NamedTuple):
 
     Attributes:
       path_length: () ``L(x^r(t_r), x^r(t_0)) = int |xdot| dt`` (m).
-      duration: () time to come within ``tolerance`` of the release position (s).
-      average_speed: () ``v_bar^r = path_length / duration`` (m/s; 0 when already there).
-      reached: () bool, within ``tolerance`` before ``max_time`` (and finite input).
+      duration: () time to come within ``tol`` of the release position (s); inf when it
+        never does (invalid input).
+      average_speed: () ``v_bar^r = path_length / duration`` (m/s; 0 when already there or
+        never arriving).
+      reached: () bool, within ``tol`` before ``max_time`` (and finite input).
     """
 
     path_length: jax.Array
@@ -184,14 +291,22 @@ def predict_target(position, velocity, times):
 
     Returns:
       (..., T, 3) predicted positions.
+
+    Broadcasts over leading batch dimensions (of all three arguments).
     """
     check_array("position", position, last_dims=(3,), finite=False)
     check_array("velocity", velocity, last_dims=(3,), finite=False)
     check_array("times", times, finite=False)
+    if jnp.ndim(times) < 1:
+        raise ValueError(f"times: expected shape (..., T), got {jnp.shape(times)}")
     dtype = _float(position, velocity, times)
-    p = jnp.asarray(position, dtype)[..., None, :]
-    v = jnp.asarray(velocity, dtype)[..., None, :]
-    return p + jnp.asarray(times, dtype)[:, None] * v
+    args = [jnp.asarray(a, dtype) for a in (position, velocity, times)]
+    return broadcast_apply(_predict_one, args, (1, 1, 1))
+
+
+def _predict_one(p, v, times):
+    """p, v: (3,); times: (T,) -> (T, 3)."""
+    return p + times[:, None] * v
 
 
 def average_speed(velocities, weights=None):
@@ -203,15 +318,26 @@ def average_speed(velocities, weights=None):
 
     Returns:
       (...,) weighted mean of the measured speeds ``|v_i|`` (m/s).
+
+    Broadcasts over leading batch dimensions.
     """
     check_array("velocities", velocities, last_dims=(3,), finite=False)
+    if jnp.ndim(velocities) < 2:
+        raise ValueError(f"velocities: expected shape (..., W, 3), got {jnp.shape(velocities)}")
     dtype = _float(velocities)
-    speeds = jnp.linalg.norm(jnp.asarray(velocities, dtype), axis=-1)
+    vel = jnp.asarray(velocities, dtype)
     if weights is None:
-        return jnp.mean(speeds, axis=-1)
-    check_array("weights", weights, finite=False)
-    w = jnp.asarray(weights, dtype)
-    return jnp.sum(w * speeds, axis=-1) / jnp.sum(w, axis=-1)
+        w = jnp.ones(vel.shape[-2], dtype)
+    else:
+        check_array("weights", weights, finite=False)
+        w = jnp.asarray(weights, dtype)
+    return broadcast_apply(_average_speed_one, (vel, w), (2, 1))
+
+
+def _average_speed_one(velocities, weights):
+    """velocities: (W, 3); weights: (W,) -> () weighted mean speed."""
+    speeds = jnp.linalg.norm(velocities, axis=-1)
+    return jnp.sum(weights * speeds) / jnp.sum(weights)
 
 
 # --------------------------------------------------------------------------------------------
@@ -219,10 +345,13 @@ def average_speed(velocities, weights=None):
 
 
 def select_intercept(workspace, target_position, target_velocity, *, horizon=DEFAULT_HORIZON,
-                     min_time=0.0, n_samples: int = DEFAULT_SAMPLES, refine_iterations: int = 30,
-                     newton_iterations: int = 2, offsets=None, stationary_speed=1e-3,
-                     robot_origin=(0.0, 0.0, 0.0)):
+                     min_time=0.0, n_samples: int = DEFAULT_SAMPLES,
+                     refine_iterations: int = DEFAULT_REFINE_ITERATIONS,
+                     newton_iterations: int = DEFAULT_NEWTON_ITERATIONS, offsets=None,
+                     stationary_speed=STATIONARY_SPEED, robot_origin=(0.0, 0.0, 0.0)):
     """The point of the target's predicted path with the highest tossable likelihood.
+
+    Single instance; batch with ``jax.vmap`` (the defaults are those of ``InterceptConfig``).
 
     Args:
       workspace: object with ``.likelihood(x (..., 3)) -> (...)`` and ``.threshold`` (e.g.
@@ -248,7 +377,8 @@ def select_intercept(workspace, target_position, target_velocity, *, horizon=DEF
       ``Intercept``. Status: ``INVALID_INPUT`` (non-finite input, bad time window),
       ``TARGET_STATIONARY`` (position = the current one, tossable says if it is tossable),
       ``OK`` (a tossable point was found), ``MOVING_AWAY`` (none, and the target recedes from
-      ``robot_origin``), ``NO_TOSSABLE_POINT`` (none, the target not receding).
+      ``robot_origin``), ``NO_TOSSABLE_POINT`` (none, the target not receding). For
+      ``INVALID_INPUT`` every field is a finite placeholder (zeros).
 
     Raises:
       ValueError: (eagerly) wrong shapes, ``n_samples < 3`` or ``refine_iterations < 0``.
@@ -274,8 +404,8 @@ def select_intercept(workspace, target_position, target_velocity, *, horizon=DEF
     args = [jnp.asarray(a, dtype) for a in (target_position, target_velocity, horizon, min_time,
                                              stationary_speed, robot_origin)]
     offsets = jnp.zeros((1, 3), dtype) if offsets is None else jnp.asarray(offsets, dtype)
-    return _intercept_kernel(workspace, *args, offsets, int(n_samples), int(refine_iterations),
-                             int(newton_iterations))
+    return _intercept_jit(workspace, *args, offsets, int(n_samples), int(refine_iterations),
+                          int(newton_iterations))
 
 
 @highest_precision
@@ -285,28 +415,12 @@ def _score(workspace, offsets, x):
     return jnp.where(jnp.isfinite(lik), lik, 0.0)
 
 
-def _golden_max(f, lo, hi, iterations):
-    """Maximiser of f on [lo, hi] by golden-section search, one evaluation per iteration."""
-    a = hi - _GOLDEN * (hi - lo)
-    b = lo + _GOLDEN * (hi - lo)
-
-    def step(_, s):
-        lo, hi, a, b, fa, fb = s
-        keep_left = fa >= fb  # the maximum lies in [lo, b]
-        new = jnp.where(keep_left, b - _GOLDEN * (b - lo), a + _GOLDEN * (hi - a))
-        fn = f(new)
-        return (jnp.where(keep_left, lo, a), jnp.where(keep_left, b, hi),
-                jnp.where(keep_left, new, b), jnp.where(keep_left, a, new),
-                jnp.where(keep_left, fn, fb), jnp.where(keep_left, fa, fn))
-
-    lo, hi, a, b, fa, fb = jax.lax.fori_loop(0, iterations, step, (lo, hi, a, b, f(a), f(b)))
-    return jnp.where(fa >= fb, a, b), jnp.maximum(fa, fb)
-
-
-@functools.partial(jax.jit, static_argnums=(8, 9, 10))
 @highest_precision
 def _intercept_kernel(workspace, p, v, horizon, min_time, stationary_speed, origin, offsets,
                       n_samples, refine_iterations, newton_iterations):
+    """The kernel of ``select_intercept`` (pure, unchecked; the planner calls it inside its
+    jit): p, v, origin (3,); horizon, min_time, stationary_speed (); offsets (P, 3); the three
+    counts static Python ints."""
     dtype = p.dtype
     finite = (jnp.all(jnp.isfinite(p)) & jnp.all(jnp.isfinite(v)) & jnp.isfinite(horizon)
               & jnp.isfinite(min_time) & jnp.all(jnp.isfinite(offsets))
@@ -331,7 +445,7 @@ def _intercept_kernel(workspace, p, v, horizon, min_time, stationary_speed, orig
     bracket_lo = times[jnp.maximum(best - 1, 0)]
     bracket_hi = times[jnp.minimum(best + 1, n_samples - 1)]
     if refine_iterations:
-        t_ref, s_ref = _golden_max(score_at, bracket_lo, bracket_hi, refine_iterations)
+        t_ref, s_ref = golden_section_max(score_at, bracket_lo, bracket_hi, refine_iterations)
         better = s_ref > s_best
         t_best = jnp.where(better, t_ref, t_best)
         s_best = jnp.where(better, s_ref, s_best)
@@ -372,6 +486,9 @@ def _intercept_kernel(workspace, p, v, horizon, min_time, stationary_speed, orig
     )
 
 
+_intercept_jit = jax.jit(_intercept_kernel, static_argnums=(8, 9, 10))
+
+
 # --------------------------------------------------------------------------------------------
 # State-to-go (Sec. 6.2, Eq. 32-37).
 
@@ -379,6 +496,8 @@ def _intercept_kernel(workspace, p, v, horizon, min_time, stationary_speed, orig
 def state_to_go(intercept: Intercept, flight_time, *, robot_path_length, robot_average_speed,
                 target_average_speed):
     """The target's state-to-go: where it is when the robot must start (Eq. 33-37).
+
+    Single instance; batch with ``jax.vmap``.
 
     Args:
       intercept: the ``Intercept`` of ``select_intercept`` (its ``position`` is ``x_I^*``, its
@@ -407,11 +526,11 @@ def state_to_go(intercept: Intercept, flight_time, *, robot_path_length, robot_a
     dtype = jnp.result_type(intercept.position, jnp.float32)
     args = [jnp.asarray(a, dtype) for a in (flight_time, robot_path_length, robot_average_speed,
                                              target_average_speed)]
-    return _state_to_go_kernel(intercept, *args)
+    return _state_to_go_jit(intercept, *args)
 
 
-@jax.jit
 def _state_to_go_kernel(intercept, flight_time, path_length, robot_speed, target_speed):
+    """The kernel of ``state_to_go`` (pure, unchecked; scalars () of one dtype)."""
     finite = (jnp.isfinite(flight_time) & jnp.isfinite(path_length) & jnp.isfinite(robot_speed)
               & jnp.isfinite(target_speed))
     valid = (finite & (flight_time >= 0) & (path_length >= 0) & (target_speed >= 0)
@@ -443,18 +562,21 @@ def _state_to_go_kernel(intercept, flight_time, path_length, robot_speed, target
     )
 
 
+_state_to_go_jit = jax.jit(_state_to_go_kernel)
+
+
 # --------------------------------------------------------------------------------------------
 # Robot path length and average speed from a linear DS (Sec. 6.2 items 2-3).
 
 
-def linear_ds_motion(start_position, release_position, *, gain=1.5, max_speed=1.15,
-                     tolerance=0.01, max_time=10.0):
+def linear_ds_motion(start_position, release_position, *, gain=DS_GAIN, max_speed=DS_MAX_SPEED,
+                     tol=DS_ARRIVAL_TOL, max_time=DS_MAX_TIME):
     """Path length and average speed of ``xdot = -K (x - x_r)`` from ``x_0`` to ``x_r`` (Eq. 35).
 
     The DS moves the position straight towards ``x_r``; with the speed saturated at
     ``v_max`` the distance ``d`` first falls at ``v_max`` (while ``K d > v_max``), then
     exponentially, ``d(t) = d_s exp(-K t)`` from ``d_s = v_max / K``. The motion ends when
-    ``d = tolerance``; so, exactly (no integration),
+    ``d = tol``; so, exactly (no integration),
 
         duration = (d_0 - d_s) / v_max + ln(d_s / tol) / K     (d_0 > d_s > tol),
         path length = d_0 - tol,
@@ -465,34 +587,40 @@ def linear_ds_motion(start_position, release_position, *, gain=1.5, max_speed=1.
       start_position: (3,) current robot (object) position ``x^r(t_0)`` (m); for the dual arm the
         absolute position of the two end-effectors (the paper's footnote 7).
       release_position: (3,) release position ``x^r(t_r)`` (m).
-      gain: () DS gain K (1/s); 1.5, the authors' absolute-motion gain (reference setup).
-      max_speed: () speed saturation (m/s), None for none; 1.15, the authors' maximum
-        end-effector speed.
-      tolerance: () distance to the release position that counts as arrived (m), > 0. The
-        linear DS approaches ``x_r`` only exponentially, so the duration grows as
-        ``ln(|x_0 - x_r| / tolerance) / K``; 1 cm by default, a choice (the paper's toss DS
-        passes the release point at speed and has no such tail).
+      gain: () DS gain K (1/s); ``DS_GAIN`` by default.
+      max_speed: () speed saturation (m/s), None for none; ``DS_MAX_SPEED`` by default.
+      tol: () distance to the release position that counts as arrived (m), > 0. The linear
+        DS approaches ``x_r`` only exponentially, so the duration grows as
+        ``ln(|x_0 - x_r| / tol) / K``; ``DS_ARRIVAL_TOL`` by default.
       max_time: () longest motion counted as arriving (s).
 
     Returns:
       ``RobotMotion``; ``reached`` False when the motion takes longer than ``max_time`` (the
-      values are then those of the whole motion), and zeros when the input is non-finite or
-      the gain, speed or tolerance not positive.
+      values are then those of the whole motion). When the input is non-finite or the gain,
+      speed or tolerance not positive the robot never arrives: ``duration`` inf,
+      ``path_length`` and ``average_speed`` 0, ``reached`` False.
 
-    Single instance; batch with ``jax.vmap`` (``ds_motion_kernel``).
+    Single instance; batch with ``jax.vmap`` (``ds_motion_kernel``; the defaults are those of
+    ``MotionEstimateConfig``).
     """
     check_array("start_position", start_position, last_dims=(3,), finite=False)
     check_array("release_position", release_position, last_dims=(3,), finite=False)
     dtype = _float(start_position, release_position, gain)
     vmax = math.inf if max_speed is None else max_speed
     args = [jnp.asarray(a, dtype) for a in (start_position, release_position, gain, vmax,
-                                             tolerance, max_time)]
+                                             tol, max_time)]
     return _ds_motion_jit(*args)
 
 
 def ds_motion_kernel(x0, xr, gain, vmax, tol, max_time):
-    """The kernel of ``linear_ds_motion`` (pure, traceable; scalars may be Python floats)."""
+    """The kernel of ``linear_ds_motion`` (pure, traceable; scalars may be Python floats).
+
+    x0, xr: (3,) start and release positions (m); gain, vmax, tol, max_time: () as in
+    ``linear_ds_motion`` (``vmax`` inf for no saturation). Single instance; batch with
+    ``jax.vmap``.
+    """
     dtype = jnp.result_type(x0, jnp.float32)
+    vmax = jnp.inf if vmax is None else vmax
     x0, xr = jnp.asarray(x0, dtype), jnp.asarray(xr, dtype)
     gain, vmax, tol, max_time = (jnp.asarray(a, dtype) for a in (gain, vmax, tol, max_time))
     valid = (jnp.all(jnp.isfinite(x0)) & jnp.all(jnp.isfinite(xr)) & jnp.isfinite(gain)
@@ -513,7 +641,7 @@ def ds_motion_kernel(x0, xr, gain, vmax, tol, max_time):
     speed = jnp.where(duration > 0, length / jnp.where(duration > 0, duration, 1.0), 0.0)
     return RobotMotion(
         path_length=jnp.where(valid, length, 0.0),
-        duration=jnp.where(valid, duration, 0.0),
+        duration=jnp.where(valid, duration, jnp.inf),  # invalid: never arrives
         average_speed=jnp.where(valid, speed, 0.0),
         reached=valid & (duration <= max_time),
     )

@@ -40,16 +40,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtoss.flight import projectile
-
-from jaxtoss.learning import throwing_map
-
-from jaxtoss.planning import release
 from jaxtoss._checks import check_array
 from jaxtoss._precision import highest_precision
+from jaxtoss.flight import projectile
+from jaxtoss.flight.objects import TossObject
+from jaxtoss.learning import throwing_map
+from jaxtoss.planning import release
 from jaxtoss.planning.interception import (
     Intercept,
+    InterceptConfig,
     InterceptStatus,
+    MotionEstimateConfig,
     RobotMotion,
     StateToGo,
     _intercept_kernel,
@@ -57,7 +58,6 @@ from jaxtoss.planning.interception import (
     _state_to_go_kernel,
     ds_motion_kernel,
 )
-from jaxtoss.flight.objects import TossObject
 from jaxtoss.planning.release import ReleaseConfig, ReleaseState, ReleaseStatus
 from jaxtoss.robot import DualArm
 from jaxtoss.status import register
@@ -73,6 +73,7 @@ __all__ = [
     "plan_kernel",
     "plan_summary",
     "plan_toss",
+    "plan_toss_batch",
     "replan",
 ]
 
@@ -99,46 +100,6 @@ class PlanStatus(enum.IntEnum):
     INVALID_INPUT = 304
     ETA_OUT_OF_RANGE = 305
     BAD_START = 306
-
-
-@dataclasses.dataclass(frozen=True)
-class InterceptConfig:
-    """Search of the intercept on the target's path (``select_intercept``).
-
-    Attributes:
-      horizon: latest intercept time searched (s).
-      min_time: earliest intercept time searched (s).
-      n_samples: path samples before the golden-section refinement.
-      refine_iterations: golden-section iterations on the best sample's bracket.
-      newton_iterations: Newton steps on the likelihood's time derivative after that.
-      stationary_speed: slower counts as standing still (m/s).
-      robot_origin: (3,) the target recedes when its horizontal distance to this grows (m).
-    """
-
-    horizon: float = 10.0
-    min_time: float = 0.0
-    n_samples: int = 201
-    refine_iterations: int = 30
-    newton_iterations: int = 2
-    stationary_speed: float = 1e-3
-    robot_origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
-
-
-@dataclasses.dataclass(frozen=True)
-class MotionEstimateConfig:
-    """The linear DS that estimates the robot's path to the release (Sec. 6.2, Eq. 35).
-
-    Attributes:
-      gain: DS gain K (1/s; the authors' absolute-motion gain).
-      max_speed: speed saturation (m/s; the authors' end-effector limit).
-      tolerance: distance to the release position counted as arrived (m).
-      max_time: longest motion accepted (s).
-    """
-
-    gain: float = 1.5
-    max_speed: float = 1.15
-    tolerance: float = 0.01
-    max_time: float = 10.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -350,7 +311,7 @@ def plan_kernel(robot: DualArm, tmap, workspace, target_position, target_velocit
                                       cfg.backend)
         land = projectile.landing(rel.position, rel.velocity, eta, landing[2], early_exit=True)
         flight = jnp.where(land.reached, land.time, inf)
-        motion = ds_motion_kernel(pick, rel.position, mc.gain, mc.max_speed, mc.tolerance,
+        motion = ds_motion_kernel(pick, rel.position, mc.gain, mc.max_speed, mc.tol,
                                   mc.max_time)
         go = _state_to_go_kernel(icpt, jnp.where(land.reached, land.time, 0.0),
                                  motion.path_length, motion.average_speed, speed)
@@ -498,6 +459,22 @@ def _prepared(robot, tmap, workspace, obj: TossObject, dtype):
     return out
 
 
+def _models_for_call(eta, obj, robot, workspace, throwing_map_, release_orientation, dtype):
+    """The prepared models of one eager call, eta checked against the workspace's and the
+    release orientation checked: ``(robot, tmap, workspace, q0, size, r_des, eta)``."""
+    obj = TossObject.paper_box() if obj is None else obj
+    eta = obj.eta if eta is None else eta
+    robot_, tmap, ws, q0, size, r_des, ws_eta = _prepared(robot, throwing_map_, workspace, obj,
+                                                          dtype)
+    if not (abs(float(eta) - ws_eta) <= 1e-2 * max(abs(ws_eta), 1e-12)):
+        raise ValueError(f"eta: the tossable workspace was trained for eta = {ws_eta:.6g} 1/m, "
+                         f"got {float(eta):.6g}; pass the workspace of this object")
+    if release_orientation is not None:
+        check_array("release_orientation", release_orientation, last_dims=(3, 3))
+        r_des = jnp.asarray(release_orientation, dtype)
+    return robot_, tmap, ws, q0, size, r_des, eta
+
+
 def _front(target_position, target_velocity, eta, obj, robot, workspace, throwing_map_,
            release_orientation, q0, config):
     check_array("target_position", target_position, last_dims=(3,), finite=False)
@@ -509,17 +486,9 @@ def _front(target_position, target_velocity, eta, obj, robot, workspace, throwin
                              "targets vmap plan_kernel (see jaxtoss.planning.planner)")
     if not isinstance(config, PlannerConfig):
         raise TypeError(f"config: expected a PlannerConfig, got {type(config).__name__}")
-    obj = TossObject.paper_box() if obj is None else obj
-    eta = obj.eta if eta is None else eta
     dtype = jnp.result_type(jnp.asarray(target_position), jnp.float32)
-    robot_, tmap, ws, q_default, size, r_des, ws_eta = _prepared(robot, throwing_map_,
-                                                                 workspace, obj, dtype)
-    if not (abs(float(eta) - ws_eta) <= 1e-2 * max(abs(ws_eta), 1e-12)):
-        raise ValueError(f"eta: the tossable workspace was trained for eta = {ws_eta:.6g} 1/m, "
-                         f"got {float(eta):.6g}; pass the workspace of this object")
-    if release_orientation is not None:
-        check_array("release_orientation", release_orientation, last_dims=(3, 3))
-        r_des = jnp.asarray(release_orientation, dtype)
+    robot_, tmap, ws, q_default, size, r_des, eta = _models_for_call(
+        eta, obj, robot, workspace, throwing_map_, release_orientation, dtype)
     if q0 is None:
         q0 = q_default
     else:
@@ -585,6 +554,52 @@ def replan(plan: TossPlan, target_position, target_velocity, *, eta=None,
         ReleaseStatus.INVALID_INPUT, ReleaseStatus.BAD_START)
     return _front(target_position, target_velocity, eta, obj, robot, workspace, throwing_map_,
                   release_orientation, q_prev if holds else None, config)
+
+
+def _plan_many(robot, tmap, workspace, p, v, eta, q0, box_size, r_des, cfg, method):
+    def one(pv):
+        return plan_kernel(robot, tmap, workspace, pv[0], pv[1], eta, q0, box_size, r_des, cfg)
+
+    return jax.lax.map(one, (p, v)) if method == "map" else jax.vmap(one)((p, v))
+
+
+_plan_many_jit = jax.jit(_plan_many, static_argnames=("cfg", "method"))
+
+
+def plan_toss_batch(target_positions, target_velocities, *, eta=None,
+                    obj: TossObject | None = None, robot: DualArm | None = None, workspace=None,
+                    throwing_map_=None, release_orientation=None,
+                    config: PlannerConfig = PlannerConfig(), method: str | None = None
+                    ) -> TossPlan:
+    """``plan_toss`` for many targets in one jitted call.
+
+    Args:
+      target_positions: (N, 3) tray positions.
+      target_velocities: (N, 3) or (3,) tray velocities.
+      method: ``"map"`` (``lax.map``: one plan after the other inside the call, each stopping
+        as soon as it is done; the fast choice on a CPU) or ``"vmap"`` (all at once: every
+        member runs as long as the slowest; the fast choice on a GPU). None: ``"map"`` on a
+        CPU, ``"vmap"`` otherwise.
+      Others: as ``plan_toss``.
+
+    Returns:
+      ``TossPlan`` with leaves of leading dimension N.
+    """
+    if method is None:
+        method = "map" if jax.default_backend() == "cpu" else "vmap"
+    if method not in ("map", "vmap"):
+        raise ValueError(f"method: expected 'map' or 'vmap', got {method!r}")
+    check_array("target_positions", target_positions, last_dims=(3,), finite=False)
+    check_array("target_velocities", target_velocities, last_dims=(3,), finite=False)
+    p = np.asarray(target_positions)
+    if p.ndim != 2:
+        raise ValueError(f"target_positions: expected shape (N, 3), got {p.shape}")
+    v = np.broadcast_to(np.asarray(target_velocities), p.shape)
+    dtype = jnp.result_type(jnp.asarray(p), jnp.float32)
+    robot_, tmap, ws, q0, size, r_des, eta = _models_for_call(
+        eta, obj, robot, workspace, throwing_map_, release_orientation, dtype)
+    return _plan_many_jit(robot_, tmap, ws, jnp.asarray(p, dtype), jnp.asarray(v, dtype),
+                          jnp.asarray(eta, dtype), q0, size, r_des, cfg=config, method=method)
 
 
 # --------------------------------------------------------------------------------------------

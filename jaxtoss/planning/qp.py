@@ -4,7 +4,7 @@ The problem, built separately from its solution (mink style: tasks contribute ``
 limits contribute bounds)::
 
     minimize    1/2 x' P x + q' x
-    subject to  A_eq x = b_eq                   (e.g. the grasp constraint J_c ddq = -J_c dq, Eq. 23)
+    subject to  A_eq x = b_eq                   (e.g. the grasp rows J_c ddq = -J_c dq, Eq. 23)
                 lower <= x <= upper             (joint position/velocity limits, Eq. 24-26)
                 l_ineq <= A_ineq x <= u_ineq    (optional general rows)
 
@@ -31,6 +31,7 @@ Two solvers behind :func:`solve`:
     the diverging iterates: normalised duals that certify ``E' z = 0, h' z > 0`` (primal) or a
     normalised primal ray with ``P d = 0``, feasible recession and ``q' d < 0`` (dual).
     Vmappable (``jax.vmap(solve)``) and jit-able; the loop runs until every batch member is done.
+    The budget is ``QPSettings.max_iterations``.
 
 ``backend="clarabel"``
     Clarabel (Goulart & Chen) through ``jax.pure_callback``, callable inside jitted code. The
@@ -38,7 +39,8 @@ Two solvers behind :func:`solve`:
     the finite lower/upper bounds, ``-A_ineq``/``A_ineq`` for finite inequality sides) is built
     once per structure key ``(n, m, p, which bounds are finite)``; the solver object is kept
     and later calls only ``update`` the values and solve (no new symbolic factorisation). When
-    the finiteness pattern changes between calls, another cached entry is built (LRU of 64).
+    the finiteness pattern changes between calls, another cached entry is built (an LRU of
+    ``PATTERN_CACHE_SIZE`` entries).
     Under ``vmap`` the callback uses ``vmap_method="broadcast_all"``: one host call receives
     the whole batch (every argument broadcast to the batch shape) and solves the problems one
     after another in a Python loop, so vmap is correct but not parallel. Clarabel statuses
@@ -59,8 +61,14 @@ setting           float64    float32
 residual (relative to the largest gradient term) and the complementarity gap (relative to
 ``max(1, |objective|)``). ALMOST_SOLVED means the same tests pass with ``tol *
 reduced_tol_factor`` when the loop ran out of iterations or hit a numerical failure.
-``converged`` is True for SOLVED and ALMOST_SOLVED; ``x`` is meaningful only then (it is the
-last iterate, or NaN for invalid input, otherwise).
+``converged`` is True for SOLVED and ALMOST_SOLVED; ``x`` is meaningful only then. No output
+is ever NaN: a failed solve returns its last finite iterate; invalid input (``INVALID_INPUT``:
+NaN/inf data, ``lower = +inf`` or ``upper = -inf``) returns zeros for ``x`` and the
+multipliers and ``inf`` for ``objective``, ``primal_residual`` and ``dual_residual`` (there is
+no solution to measure); a non-finite iterate becomes zeros with ``NUMERICAL_ERROR``.
+
+Batching: every function here is single instance; batch with ``jax.vmap`` (both backends
+vmap; ``is_infeasible`` is elementwise). Timings are in ``docs/qp.md``.
 
 Precision: the interior point, the JAX side of the Clarabel wrapper (residuals, objective)
 and ``least_squares`` trace every product at ``HIGHEST`` (``jaxtoss._precision``): the GPU's
@@ -86,24 +94,25 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtoss._checks import is_traced
+from jaxtoss._checks import check_backend, is_traced
 from jaxtoss._precision import highest_precision
 from jaxtoss.status import register, status_message
 
 __all__ = [
+    "PATTERN_CACHE_SIZE",
     "QP",
     "QPSettings",
     "QPSolution",
     "QPStatus",
-    "make_qp",
-    "least_squares",
     "intersect_bounds",
-    "solve",
-    "status_message",
-    "status_from_clarabel",
     "is_infeasible",
+    "least_squares",
+    "make_qp",
     "objective",
     "residuals",
+    "solve",
+    "status_from_clarabel",
+    "status_message",
 ]
 
 
@@ -172,9 +181,23 @@ class QPStatus(enum.IntEnum):
 
 
 def is_infeasible(status):
-    """True where ``status`` says primal infeasible (exact or to the reduced tolerance)."""
+    """True where ``status`` says primal infeasible (exact or to the reduced tolerance).
+
+    Broadcasts over leading batch dimensions (elementwise over a status array).
+    """
     status = jnp.asarray(status)
     return (status == QPStatus.PRIMAL_INFEASIBLE) | (status == QPStatus.ALMOST_PRIMAL_INFEASIBLE)
+
+
+DTYPE_DEFAULTS = {
+    "float64": {"tol": 1e-9, "infeas_tol": 1e-8, "reg": 1e-11, "rank_tol": 1e-10},
+    "float32": {"tol": 1e-5, "infeas_tol": 1e-4, "reg": 1e-7, "rank_tol": 1e-5},
+}
+"""The tolerances ``QPSettings.resolved`` picks for a ``None`` setting, by dtype (float16 and
+bfloat16 take the float32 ones): a few hundred times the dtype's machine epsilon for ``tol``."""
+
+PATTERN_CACHE_SIZE = 64
+"""Clarabel structures (CSC patterns with their solver objects) kept, least recently used out."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -183,20 +206,25 @@ class QPSettings:
     served to Hydra by ``jaxtoss.config``).
 
     Attributes:
-      max_iter: interior-point iteration budget of the jax backend.
-      tol: optimality tolerance; None: 1e-9 (float64), 1e-5 (float32). For Clarabel it sets
-        ``tol_feas``, ``tol_gap_abs`` and ``tol_gap_rel`` (Clarabel computes in float64).
-      infeas_tol: infeasibility-certificate tolerance; None: 1e-8 / 1e-4.
-      reg: static regularisation added to the reduced Hessian; None: 1e-11 / 1e-7.
+      max_iterations: interior-point iteration budget of the jax backend.
+      tol: optimality tolerance; None: ``DTYPE_DEFAULTS`` (1e-9 float64, 1e-5 float32). For
+        Clarabel it sets ``tol_feas``, ``tol_gap_abs`` and ``tol_gap_rel`` (Clarabel computes
+        in float64).
+      infeas_tol: infeasibility-certificate tolerance; None: ``DTYPE_DEFAULTS``.
+      reg: static regularisation added to the reduced Hessian; None: ``DTYPE_DEFAULTS``.
       rank_tol: relative singular value below which an equality direction is redundant;
-        None: 1e-10 / 1e-5.
+        None: ``DTYPE_DEFAULTS``.
       reduced_tol_factor: ALMOST_SOLVED accepts ``tol * reduced_tol_factor``.
       step_fraction: fraction-to-the-boundary of the interior-point step.
       min_step: a corrector step shorter than this ends with INSUFFICIENT_PROGRESS.
-      clarabel_max_iter: Clarabel's ``max_iter``.
+      clarabel_max_iterations: Clarabel's ``max_iter``.
+
+    ``max_iter`` and ``clarabel_max_iter`` are accepted for now as deprecated spellings of
+    ``max_iterations`` and ``clarabel_max_iterations`` (a ``DeprecationWarning``); they are
+    not fields (not in Hydra, ``repr`` or the hash).
     """
 
-    max_iter: int = 30
+    max_iterations: int = 30
     tol: float | None = None
     infeas_tol: float | None = None
     reg: float | None = None
@@ -204,17 +232,28 @@ class QPSettings:
     reduced_tol_factor: float = 1e3
     step_fraction: float = 0.99
     min_step: float = 1e-10
-    clarabel_max_iter: int = 100
+    clarabel_max_iterations: int = 100
+    max_iter: dataclasses.InitVar[int | None] = None
+    clarabel_max_iter: dataclasses.InitVar[int | None] = None
 
-    def resolved(self, dtype) -> "QPSettings":
+    def __post_init__(self, max_iter, clarabel_max_iter):
+        import warnings
+
+        for old, new, value in (("max_iter", "max_iterations", max_iter),
+                                ("clarabel_max_iter", "clarabel_max_iterations",
+                                 clarabel_max_iter)):
+            if value is not None:
+                warnings.warn(f"QPSettings({old}=...) is deprecated: use {new}=...",
+                              DeprecationWarning, stacklevel=3)
+                object.__setattr__(self, new, int(value))
+        for name in ("max_iterations", "clarabel_max_iterations"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"{name}: expected >= 0, got {getattr(self, name)!r}")
+
+    def resolved(self, dtype) -> QPSettings:
         """The settings with every ``None`` replaced by the default for ``dtype``."""
         f64 = jnp.dtype(dtype) == jnp.float64
-        defaults = dict(
-            tol=1e-9 if f64 else 1e-5,
-            infeas_tol=1e-8 if f64 else 1e-4,
-            reg=1e-11 if f64 else 1e-7,
-            rank_tol=1e-10 if f64 else 1e-5,
-        )
+        defaults = DTYPE_DEFAULTS["float64" if f64 else "float32"]
         return dataclasses.replace(
             self, **{k: v for k, v in defaults.items() if getattr(self, k) is None})
 
@@ -223,16 +262,19 @@ class QPSolution(NamedTuple):
     """Result of :func:`solve` (a pytree; batched leaves under vmap).
 
     Attributes:
-      x: (n,) primal solution (meaningful when ``converged``).
+      x: (n,) primal solution (meaningful when ``converged``; the last finite iterate
+        otherwise, zeros for ``INVALID_INPUT``; never NaN).
       y_eq: (m,) equality multipliers (minimum-norm for redundant rows).
       z: (n,) bound multipliers, ``> 0`` at an active upper and ``< 0`` at an active lower bound.
       z_ineq: (p,) multipliers of the general inequality rows, same convention.
-      objective: () ``1/2 x'Px + q'x``.
+      objective: () ``1/2 x'Px + q'x``; ``inf`` for ``INVALID_INPUT``.
       status: () int32 :class:`QPStatus` code.
       converged: () bool, status is SOLVED or ALMOST_SOLVED.
       iterations: () int32 interior-point iterations used.
-      primal_residual: () max violation of equalities, bounds and inequality rows (inf-norm).
-      dual_residual: () ``|P x + q + A_eq' y_eq + z + A_ineq' z_ineq|_inf``.
+      primal_residual: () max violation of equalities, bounds and inequality rows (inf-norm);
+        ``inf`` for ``INVALID_INPUT``.
+      dual_residual: () ``|P x + q + A_eq' y_eq + z + A_ineq' z_ineq|_inf``; ``inf`` for
+        ``INVALID_INPUT``.
     """
 
     x: jax.Array
@@ -269,6 +311,8 @@ def make_qp(P, q, *, A_eq=None, b_eq=None, lower=None, upper=None, A_ineq=None, 
 
     Returns:
       The QP, every leaf a JAX array of the common floating dtype.
+
+    Single instance; batch with ``jax.vmap``.
     """
     P = jnp.asarray(P)
     q = jnp.asarray(q)
@@ -304,6 +348,8 @@ def least_squares(J, target, weight=None):
 
     Returns:
       P: (n, n), q: (n,).
+
+    Single instance; batch with ``jax.vmap``.
     """
     J = jnp.asarray(J)
     target = jnp.asarray(target)
@@ -319,6 +365,8 @@ def intersect_bounds(*bounds):
 
     Returns:
       (lower (n,), upper (n,)).
+
+    Single instance; batch with ``jax.vmap``.
     """
     lowers, uppers = zip(*bounds)
     return functools.reduce(jnp.maximum, lowers), functools.reduce(jnp.minimum, uppers)
@@ -331,7 +379,14 @@ def intersect_bounds(*bounds):
 
 @highest_precision
 def objective(qp: QP, x):
-    """``1/2 x'Px + q'x`` with the symmetric part of ``P``."""
+    """``1/2 x'Px + q'x`` with the symmetric part of ``P``.
+
+    Args:
+      qp: the problem.
+      x: (n,) a point.
+
+    Single instance; batch with ``jax.vmap``.
+    """
     return 0.5 * x @ (qp.P @ x) + qp.q @ x
 
 
@@ -345,9 +400,18 @@ def _violation(v, lo, hi):
 def residuals(qp: QP, x, y_eq, z, z_ineq):
     """Primal and dual residuals (inf-norms) of a candidate solution, in the original problem.
 
+    Args:
+      qp: the problem.
+      x: (n,) primal point.
+      y_eq: (m,) equality multipliers.
+      z: (n,) bound multipliers.
+      z_ineq: (p,) inequality-row multipliers.
+
     Returns:
       (primal, dual): primal is the largest violation of equalities, bounds and inequality
       rows; dual is ``|P x + q + A_eq' y_eq + z + A_ineq' z_ineq|_inf``.
+
+    Single instance; batch with ``jax.vmap``.
     """
     Psym = 0.5 * (qp.P + qp.P.T)
     eq = jnp.max(jnp.abs(qp.A_eq @ x - qp.b_eq), initial=0.0)
@@ -357,16 +421,26 @@ def residuals(qp: QP, x, y_eq, z, z_ineq):
     return primal, jnp.max(jnp.abs(grad))
 
 
-def _finish(qp: QP, x, y_eq, z, z_ineq, status, iterations) -> QPSolution:
-    primal, dual = residuals(qp, x, y_eq, z, z_ineq)
-    status = status.astype(jnp.int32)
+def _finish(qp: QP, x, y_eq, z, z_ineq, status, iterations, valid) -> QPSolution:
+    """The solution record; nothing non-finite leaves the solver (see the module docstring)."""
+    finite = (jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(y_eq)) & jnp.all(jnp.isfinite(z))
+              & jnp.all(jnp.isfinite(z_ineq)))
+    keep = valid & finite
+    x, y_eq, z, z_ineq = (jnp.where(keep, a, jnp.zeros_like(a)) for a in (x, y_eq, z, z_ineq))
+    claimed = (status == QPStatus.SOLVED) | (status == QPStatus.ALMOST_SOLVED)
+    status = jnp.where(valid & ~finite & claimed, QPStatus.NUMERICAL_ERROR,
+                       status).astype(jnp.int32)
+    # Residuals and objective of invalid data do not exist: inf (the data may hold NaN).
+    safe = QP(*(jnp.where(valid, a, jnp.zeros_like(a)) for a in qp))
+    primal, dual = residuals(safe, x, y_eq, z, z_ineq)
+    inf = jnp.asarray(jnp.inf, x.dtype)
     return QPSolution(
         x=x, y_eq=y_eq, z=z, z_ineq=z_ineq,
-        objective=0.5 * x @ (0.5 * (qp.P + qp.P.T)) @ x + qp.q @ x,
+        objective=jnp.where(valid, objective(safe, x), inf),
         status=status,
         converged=(status == QPStatus.SOLVED) | (status == QPStatus.ALMOST_SOLVED),
         iterations=iterations.astype(jnp.int32),
-        primal_residual=primal, dual_residual=dual,
+        primal_residual=jnp.where(valid, primal, inf), dual_residual=jnp.where(valid, dual, inf),
     )
 
 
@@ -577,7 +651,7 @@ def _solve_jax(qp: QP, s: QPSettings) -> QPSolution:
 
     def cond(carry):
         _, _, k, status = carry
-        return (status == QPStatus.UNSOLVED) & (k < s.max_iter)
+        return (status == QPStatus.UNSOLVED) & (k < s.max_iterations)
 
     def body(carry):
         it, e, k, status = carry
@@ -610,8 +684,7 @@ def _solve_jax(qp: QP, s: QPSettings) -> QPSolution:
         y = -(Ur @ (inv_s * (Vr @ g)))
     else:
         y = jnp.zeros(0, x.dtype)
-    x = jnp.where(valid, x, jnp.nan)
-    return _finish(qp, x, y, z, z_ineq, status, k)
+    return _finish(qp, x, y, z, z_ineq, status, k, valid)
 
 
 # --------------------------------------------------------------------------------------------
@@ -635,7 +708,7 @@ _CLARABEL_STATUS = {
 
 
 def status_from_clarabel(status) -> QPStatus:
-    """Map a ``clarabel.SolverStatus`` (or its name) onto :class:`QPStatus`.
+    """Map a ``clarabel.SolverStatus`` (or its name) onto :class:`QPStatus` (single instance).
 
     Unknown names map to NUMERICAL_ERROR, so a newer Clarabel cannot report success by accident.
     """
@@ -682,10 +755,10 @@ class _Pattern:
         return P[self.P_rows, self.P_cols], A_full[self.A_indices, self.A_cols]
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=PATTERN_CACHE_SIZE)
 def _pattern(n, m, p, fl, fu, fgl, fgu):
-    unpack = lambda b: np.frombuffer(b, bool)
-    return _Pattern(n, m, unpack(fl), unpack(fu), unpack(fgl), unpack(fgu), p)
+    fl, fu, fgl, fgu = (np.frombuffer(b, bool) for b in (fl, fu, fgl, fgu))
+    return _Pattern(n, m, fl, fu, fgl, fgu, p)
 
 
 def _clarabel_settings(s: QPSettings):
@@ -694,7 +767,7 @@ def _clarabel_settings(s: QPSettings):
     st = clarabel.DefaultSettings()
     st.verbose = False
     st.presolve_enable = False  # keeps data updates allowed; we drop infinite rows ourselves
-    st.max_iter = int(s.clarabel_max_iter)
+    st.max_iter = int(s.clarabel_max_iterations)
     st.tol_feas = st.tol_gap_abs = st.tol_gap_rel = float(s.tol)
     st.tol_infeas_abs = st.tol_infeas_rel = float(s.infeas_tol)
     return st
@@ -719,8 +792,7 @@ def _clarabel_one(P, q, A, b, lo, hi, G, gl, gu, s: QPSettings, s_in: QPSettings
             and not (np.isnan(lo).any() or np.isnan(hi).any() or np.isnan(gl).any()
                      or np.isnan(gu).any() or (lo == np.inf).any() or (hi == -np.inf).any()
                      or (gl == np.inf).any() or (gu == -np.inf).any())):
-        nan = np.full(n + m + n + p, np.nan)
-        return nan, int(QPStatus.INVALID_INPUT), 0
+        return np.zeros(n + m + n + p), int(QPStatus.INVALID_INPUT), 0
     Ur = None
     if m:
         U, sv, Vt = np.linalg.svd(A)
@@ -728,8 +800,7 @@ def _clarabel_one(P, q, A, b, lo, hi, G, gl, gu, s: QPSettings, s_in: QPSettings
         r = int(keep.sum())
         if r < m:
             if np.max(np.abs(U[:, r:].T @ b)) > s_in.tol * max(1.0, np.max(np.abs(b))):
-                nan = np.full(n + m + n + p, np.nan)
-                return nan, int(QPStatus.PRIMAL_INFEASIBLE), 0
+                return np.zeros(n + m + n + p), int(QPStatus.PRIMAL_INFEASIBLE), 0
             Ur = U[:, :r]
             A, b, m = sv[:r, None] * Vt[:r], Ur.T @ b, r
     fl, fu, fgl, fgu = np.isfinite(lo), np.isfinite(hi), np.isfinite(gl), np.isfinite(gu)
@@ -778,7 +849,7 @@ def _clarabel_host(s: QPSettings, s_in: QPSettings, n, m, p, wide, packed):
     """Host side of the callback.
 
     ``packed`` (..., N) holds every leaf of the QP raveled (one argument: each callback
-    argument costs ~20 us of bookkeeping); leading dims are the vmap batch
+    argument costs bookkeeping, docs/qp.md); leading dims are the vmap batch
     (``vmap_method='broadcast_all'``), solved one after another. With ``wide`` float64 data
     travel both ways as pairs of uint32: the callback may run on a thread where a
     ``jax.enable_x64`` context is not active, and JAX would then silently round the float64
@@ -811,7 +882,8 @@ def _solve_clarabel(qp: QP, s: QPSettings) -> QPSolution:
     wide = dtype == jnp.float64
     if wide:
         packed = jax.lax.bitcast_convert_type(packed, jnp.uint32).reshape(-1)
-    out = jax.ShapeDtypeStruct((2 * size,), jnp.uint32) if wide else jax.ShapeDtypeStruct((size,), dtype)
+    out = (jax.ShapeDtypeStruct((2 * size,), jnp.uint32) if wide
+           else jax.ShapeDtypeStruct((size,), dtype))
     res = jax.pure_callback(functools.partial(_clarabel_host, s64, s_in, n, m, p, wide), out,
                             packed, vmap_method="broadcast_all")
     if wide:
@@ -819,7 +891,7 @@ def _solve_clarabel(qp: QP, s: QPSettings) -> QPSolution:
     x, y, z, zi = jnp.split(res[:-2], np.cumsum([n, m, n]))
     status = jnp.round(res[-2]).astype(jnp.int32)
     its = jnp.round(res[-1]).astype(jnp.int32)
-    return _finish(qp, x, y, z, zi, status, its)
+    return _finish(qp, x, y, z, zi, status, its, _valid_input(qp))
 
 
 # --------------------------------------------------------------------------------------------
@@ -839,7 +911,8 @@ def _check_shapes(qp: QP):
     if len(p) != 1:
         raise ValueError(f"l_ineq: expected shape (p,), got {p}")
     m, p = m[0], p[0]
-    want = dict(P=(n, n), A_eq=(m, n), lower=(n,), upper=(n,), A_ineq=(p, n), u_ineq=(p,))
+    want = {"P": (n, n), "A_eq": (m, n), "lower": (n,), "upper": (n,), "A_ineq": (p, n),
+            "u_ineq": (p,)}
     for name, shape in want.items():
         got = tuple(np.shape(getattr(qp, name)))
         if got != shape:
@@ -861,22 +934,24 @@ def _solve(qp: QP, backend: str, settings: QPSettings) -> QPSolution:
 def solve(qp: QP, *, backend: str = "jax", settings: QPSettings = QPSettings()) -> QPSolution:
     """Solve one dense QP; jit- and vmap-compatible for both backends.
 
+    Single instance; batch with ``jax.vmap`` (``jax.vmap(solve)``).
+
     Args:
-      qp: the problem (single, unbatched; batch with ``jax.vmap(solve)``). Leaves are cast
-        to their common floating dtype.
+      qp: the problem (one instance). Leaves are cast to their common floating dtype.
       backend: ``"jax"`` (pure-JAX interior point) or ``"clarabel"`` (host callback).
       settings: :class:`QPSettings` (static; hashed for the jit cache).
 
     Returns:
-      A :class:`QPSolution`; never raises on bad data: non-finite input gives INVALID_INPUT.
+      A :class:`QPSolution`; never raises on bad data: non-finite input gives INVALID_INPUT
+      (``x`` zeros, ``objective`` and residuals ``inf``), and no output is NaN.
 
     Raises:
       ValueError: (eagerly only) inconsistent shapes, naming the argument, or unknown backend.
     """
-    if backend not in ("jax", "clarabel"):
-        raise ValueError(f"backend: expected 'jax' or 'clarabel', got {backend!r}")
+    check_backend(backend)
     if not isinstance(qp, QP):
-        raise ValueError(f"qp: expected a QP, got {type(qp).__name__}")
+        # the house rule (docs/conventions.md): eager fronts raise ValueError naming the argument
+        raise ValueError(f"qp: expected a QP, got {type(qp).__name__}")  # noqa: TRY004
     if not is_traced(*qp):
         _check_shapes(qp)
     return _solve(qp, backend, settings)

@@ -35,8 +35,8 @@ minimum speed (Eq. 18). Each iteration ``k``, at the state ``(q_k, dq_k)``:
 6. update (Eq. 19): ``q += dt dq + dt^2 ddq*``, ``dq += dt ddq*``.
 
 Stopping (Sec. 4.3): a feasible state whose release ``(x_r(q_k), xdot^f)`` lands within
-``landing_tol`` of ``x_l`` under the *exact* free-flight model (``jaxtoss.flight.projectile``, not only
-the learned map); or the cost of Eq. 18 on a plateau for ``plateau_iterations``; or
+``landing_tol`` of ``x_l`` under the *exact* free-flight model (``jaxtoss.flight.projectile``,
+not only the learned map); or the cost of Eq. 18 on a plateau for ``plateau_iterations``; or
 ``max_iterations``. Beyond the paper, a candidate landing within ``polish_radius`` is
 *polished*: Gauss-Newton steps on the exact landing error in joint-velocity space (the landing
 point linearised by forward-mode autodiff of the rollout), each one a top-level QP with the same
@@ -75,13 +75,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtoss.flight import projectile
-
-from jaxtoss.learning import throwing_map
-
-from jaxtoss.planning import qp
 from jaxtoss._checks import check_array, is_traced
 from jaxtoss._precision import highest_precision
+from jaxtoss.flight import projectile
+from jaxtoss.learning import throwing_map
+from jaxtoss.planning import qp
 from jaxtoss.robot import DualArm, dual_grasp_kinematics, dual_tool_kinematics
 from jaxtoss.robot.closure import (
     PAPER_BOX_SIZE,
@@ -229,7 +227,7 @@ class ReleaseConfig:
     polish_tol: float = 0.002
     polish_damping: float = 1e-3
     polish_weight: float = 100.0
-    qp: qp.QPSettings = qp.QPSettings(max_iter=50, reduced_tol_factor=1e4)
+    qp: qp.QPSettings = qp.QPSettings(max_iterations=50, reduced_tol_factor=1e4)
 
 
 class ReleaseCheck(NamedTuple):
@@ -352,7 +350,7 @@ def check_release(q, dq, landing_position, eta, *, robot: DualArm | None = None,
                   config: ReleaseConfig = ReleaseConfig()) -> ReleaseCheck:
     """Check a release state ``(q, dq)`` from forward kinematics alone (no solver state).
 
-    Single instance (jitted); batch with ``jax.vmap`` over ``jaxtoss.planning.release._check_kernel``.
+    Single instance (jitted); batch with ``jax.vmap`` over ``release._check_kernel``.
 
     Args:
       q: (14,) joint positions, left arm first.
@@ -793,7 +791,7 @@ def _inputs(robot, tmap, q0, release_orientation, box_size, dtype):
 
 
 def solve_release(landing_position, eta, *, robot: DualArm | None = None, q0=None,
-                  release_orientation=None, box_size=PAPER_BOX_SIZE, backend: str = "clarabel",
+                  release_orientation=None, box_size=PAPER_BOX_SIZE, backend: str = "jax",
                   config: ReleaseConfig = ReleaseConfig(), throwing_map_=None) -> ReleaseState:
     """Feasible release state for one landing point (Algorithm 1), jitted.
 
@@ -805,7 +803,8 @@ def solve_release(landing_position, eta, *, robot: DualArm | None = None, q0=Non
         None. A start whose grasp error exceeds ``config.start_tol`` gives ``BAD_START``.
       release_orientation: (3, 3) desired box orientation ``R_O^d``; identity (level) when None.
       box_size: (3,) box edges (m); the pads hold the y faces (width ``box_size[1]``).
-      backend: QP backend, ``"clarabel"`` or ``"jax"``.
+      backend: QP backend, ``"jax"`` (the default everywhere) or ``"clarabel"`` (a host
+        callback per QP: the reference, several times slower).
       config: ``ReleaseConfig`` (static: one compilation per config and backend).
       throwing_map_: a ``ThrowingMap``; the shipped one when None.
 

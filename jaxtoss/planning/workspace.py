@@ -8,16 +8,18 @@ the paper it is learned in three steps:
    the two bases, setup.md), the paper's 1e5-point dataset. The paper samples the whole cone,
    whose z extends to +-1.52 m; we keep its cone and drop the slab below the floor
    (``z < -0.75`` m: the bases stand on a 0.75 m table, setup.md), where nothing can land.
-   The cut is ``z_range`` (configurable; ``(None, None)`` is the paper's full cone). Sampling
-   is by blocks of ``BLOCK`` points with their own seeds, so the first ``n`` points are the
-   same for every larger ``n``: a larger run reuses every labelled chunk of a smaller one.
+   The cut is ``z_range`` (``(None, None)`` is the paper's full cone). The sector is
+   ``SamplingConfig``. Sampling is by blocks of ``BLOCK`` points, block ``b`` drawn with the
+   key ``jax.random.fold_in(key, b)``, so the first ``n`` points are the same for every
+   larger ``n``: a larger run reuses every labelled chunk of a smaller one.
 2. **Labelling** (``label``): each point is labelled feasible when the release-state solver
-   (Algorithm 1, Eq. 23; ``jaxtoss.planning.release.solve_release_batch``) finds a feasible release
-   state that lands on it. ``label`` works in chunks, prints progress (rate, time to go), and
-   writes each chunk to its own file named by a digest of its points, eta and a description
-   of the solver (``tag``: the app puts its settings and source files in it), so an interrupted run resumes, and a rerun with a larger ``n`` (same
-   seed and chunk size) only labels the new points. Any callable with the signature of
-   ``solve_release_batch`` can replace the solver (tests use a cheap stand-in).
+   (Algorithm 1, Eq. 23; ``jaxtoss.planning.release.solve_release_batch``) finds a feasible
+   release state that lands on it. ``label`` works in chunks, prints progress (rate, time to
+   go), and writes each chunk to its own file named by a digest of its points, eta and a
+   description of the solver (``tag``: the app puts its settings and source files in it), so
+   an interrupted run resumes, and a rerun with a larger ``n`` (same key and chunk size) only
+   labels the new points. Any callable with the signature of ``solve_release_batch`` can
+   replace the solver (tests use a cheap stand-in).
 3. **Model** (``fit_workspace``): a GMM of the feasible points, K chosen by BIC among the
    candidates (the paper found 13), EM initialised by k-means (``jaxtoss.learning.mixture``). A
    position ``x`` is tossable when its likelihood (Eq. 30)
@@ -25,8 +27,12 @@ the paper it is learned in three steps:
        P(x | M_toss) = sum_k pi_k N(x | mu_k, Sigma_k)
 
    is at least ``delta_toss``, chosen so that ``pass_fraction`` of the feasible training
-   points pass. The paper takes 99 % (and got ``delta_toss = 0.15``); our default is 99.5 %
-   (``PASS_FRACTION``), which brings the recall on *held-out* labels to 0.99.
+   points pass. The paper takes 99 % (and got ``delta_toss = 0.15``); our default,
+   ``PASS_FRACTION``, keeps a margin for the recall on *held-out* labels (docs/workspace.md).
+
+``WorkspaceConfig`` holds the settings of the three steps (the sector, the chunk size, the
+held-out fraction, the K candidates, the pass fraction): the one source of their defaults,
+served to the app ``experiments/make_workspace.py`` as a Hydra structured config.
 
 Scaling of the likelihood: ``likelihood`` is Eq. 30 itself, the mixture's probability density
 in 1/m^3 (it integrates to 1 over space). Its level is about one over the volume of the
@@ -41,21 +47,23 @@ its area over all thresholds, against solver labels the model was not fitted to.
 
 Another object: the workspace depends on eta (Eq. 8) through the release-state solver. We keep
 **one model per eta**: ``TossableWorkspace`` stores the eta it was trained for (``.eta``,
-``check_eta``), ``TossableWorkspace.default()`` is the paper's box (0.26 m, 1.9 kg, c_D 1.05:
-``BOX_ETA`` = 0.0224 1/m), and a model for another object is trained by
-``experiments/make_workspace.py eta=...`` (or ``object.mass=...``) and read with ``load``.
-Reasons: the interception queries one object at a time; a 4-D GMM over ``(x, eta)`` would need
-a labelled dataset per eta value anyway, and many more components than the 3-D one (20-30 on
-1e5 labels, docs/workspace.md); and the 3-D likelihood is the paper's Eq. 30 with its
-threshold.
+``check_eta``), ``TossableWorkspace.default()`` is the paper's box (``BOX_ETA``, the eta of
+``TossObject.paper_box()``), and a model for another object is trained by
+``experiments/make_workspace.py eta=...`` (or ``object=...``) and read with ``load``.
+Reasons: the interception queries one object at a time; a 4-D GMM over ``(x, eta)`` would
+need a labelled dataset per eta value anyway, and many more components than the 3-D one
+(docs/workspace.md); and the 3-D likelihood is the paper's Eq. 30 with its threshold.
 
 Queries (``likelihood``, ``log_likelihood``, ``is_tossable``) take ``(..., 3)`` positions (world
-frame, m), are batched over the leading dimensions, and work under ``jax.jit``/``jax.vmap`` (the
-workspace is a pytree). Shapes are checked eagerly (``ValueError``); values are not: a
-non-finite position (or one so far away that its quadratic forms overflow) has likelihood 0,
-log-likelihood ``-inf`` and is not tossable (never NaN). A query is an unrolled evaluation of
-the K whitened quadratic forms (lower-triangular whitening factors precomputed by Cholesky) and
-a log-sum-exp, elementwise code that XLA fuses: no GEMM (no TF32 rounding on GPUs).
+frame, m) and broadcast over leading batch dimensions (``jaxtoss._batching`` over a
+single-instance kernel); they work under ``jax.jit``/``jax.vmap`` and autodiff: the workspace
+is a registered dataclass pytree (its arrays are leaves, its JSON metadata static), so it can
+be a jit argument, a vmapped argument or a closed-over constant. Shapes are checked eagerly
+(``ValueError``); values are not: a non-finite position (or one so far away that its quadratic
+forms overflow) has likelihood 0, log-likelihood ``-inf`` and is not tossable (never NaN). A
+query is an unrolled evaluation of the K whitened quadratic forms (lower-triangular whitening
+factors precomputed by Cholesky) and a log-sum-exp, elementwise code that XLA fuses: no GEMM
+(no TF32 rounding on GPUs).
 
 References:
   M. Bombile, A. Billard, "Bimanual dynamic grabbing and tossing of objects onto a moving
@@ -64,6 +72,7 @@ References:
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import json
@@ -78,35 +87,43 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtoss.learning import mixture
-from jaxtoss._checks import check_array, check_range, is_traced
+from jaxtoss._batching import broadcast_apply
+from jaxtoss._checks import check_array, check_eta, check_key, check_range, is_traced
 from jaxtoss._precision import highest_precision
-from jaxtoss.resources import asset_path, read_npz
+from jaxtoss.flight.objects import TossObject
 from jaxtoss.flight.shooting import sample_sector
+from jaxtoss.learning import mixture
+from jaxtoss.resources import asset_path, read_npz, write_npz
 
 __all__ = [
-    "BOX_ETA",
-    "REACH",
-    "HALF_ANGLE",
-    "CENTER",
-    "Z_RANGE",
-    "PASS_FRACTION",
-    "N_COMPONENTS",
     "BLOCK",
+    "BOX_ETA",
+    "CENTER",
+    "CHUNK_SIZE",
+    "ETA_MATCH_TOL",
+    "HALF_ANGLE",
+    "HELDOUT_FRACTION",
+    "N_COMPONENTS",
+    "PASS_FRACTION",
+    "REACH",
+    "THRESHOLD_MARGIN",
+    "Z_RANGE",
     "LabelledSet",
+    "SamplingConfig",
     "TossableWorkspace",
-    "sample_points",
-    "label",
-    "split",
-    "save_labels",
-    "load_labels",
-    "threshold_for",
-    "fit_workspace",
-    "roc_curve",
+    "WorkspaceConfig",
     "evaluate",
+    "fit_workspace",
+    "label",
+    "load_labels",
+    "roc_curve",
+    "sample_points",
+    "save_labels",
+    "split",
+    "threshold_for",
 ]
 
-BOX_ETA = 1.2 * 1.05 * 0.26**2 / (2.0 * 1.9)
+BOX_ETA = TossObject.paper_box().eta
 """eta of the paper's box (Eq. 8): rho_air 1.2 kg/m^3, c_D 1.05, A = 0.26^2 m^2, m = 1.9 kg."""
 
 REACH = (0.2, 1.75)
@@ -123,14 +140,27 @@ Z_RANGE = (-0.75, None)
 
 PASS_FRACTION = 0.995
 """Fraction of the feasible training points whose likelihood must reach delta. The paper's
-rule is 0.99 on the training points; on held-out labels that gives a recall of 0.988 (1e5
-points, docs/workspace.md), short of the 0.99 asked of it, so we keep a margin of 0.5 %."""
+rule is 0.99 on the training points; that falls short of a 0.99 recall on held-out labels
+(docs/workspace.md), so we keep a margin of 0.5 %."""
 
 N_COMPONENTS = (8, 12, 13, 16, 20, 24, 28, 32, 40)
 """K candidates of the BIC sweep (the paper's choice, 13, among them)."""
 
 BLOCK = 4096
-"""Points per independently seeded sampling block (prefix-stable sampling)."""
+"""Points per independently keyed sampling block (prefix-stable sampling)."""
+
+CHUNK_SIZE = 256
+"""Points per labeller call of ``label`` (and per resumable chunk file)."""
+
+HELDOUT_FRACTION = 0.2
+"""Fraction of the labelled points ``split`` holds out of the fit, for validation."""
+
+THRESHOLD_MARGIN = 1e-5
+"""Relative margin by which ``threshold_for`` lowers delta below the edge point's likelihood,
+so that round-off in a later query of that very point cannot drop it below."""
+
+ETA_MATCH_TOL = 1e-2
+"""Relative eta difference ``TossableWorkspace.check_eta`` accepts as the same object."""
 
 _FORMAT = "jaxtoss.workspace"  # the file format's name (kept when the module moved)
 _VERSION = 1
@@ -138,56 +168,132 @@ _LABEL_FIELDS = ("feasible", "status", "landing_error", "iterations")
 
 
 # --------------------------------------------------------------------------------------------
-# Sampling and labelling (the dataset of Sec. 5, Fig. 12)
+# Settings (the one source of the defaults; Hydra structured configs through jaxtoss.config)
 
 
-def sample_points(n: int, *, reach=REACH, half_angle: float = HALF_ANGLE, center=CENTER,
-                  z_range=Z_RANGE, seed: int = 0) -> np.ndarray:
-    """Positions uniform in volume in the sector of Sec. 5 (world frame).
+@dataclasses.dataclass(frozen=True)
+class SamplingConfig:
+    """The sampled sector of Sec. 5 (world frame; hashable settings).
 
-    Points are drawn in blocks of ``BLOCK``; block ``b`` uses the generator
-    ``numpy.random.default_rng([seed, b])`` and ``shooting.sample_sector(radial="volume")``,
-    rejecting points outside ``z_range``. The first ``n`` points are therefore the same for
-    every larger ``n``.
-
-    Args:
-      n: number of points.
+    Attributes:
       reach: ``(low, high)`` distance from ``center`` (m).
       half_angle: cone half-angle about +x (rad).
       center: (3,) apex of the sector (m).
       z_range: ``(low, high)`` kept world z (m); either may be None (no cut).
-      seed: integer seed.
+
+    Raises:
+      ValueError: bad ``reach``/``half_angle``/``center``, or a ``z_range`` that leaves no
+        point of the sector.
+    """
+
+    reach: tuple[float, float] = REACH
+    half_angle: float = HALF_ANGLE
+    center: tuple[float, float, float] = CENTER
+    z_range: tuple[float | None, float | None] = Z_RANGE
+
+    def __post_init__(self):
+        lo, hi = (float(a) for a in self.reach)
+        if not 0 <= lo < hi:
+            raise ValueError(f"reach: need 0 <= low < high, got {self.reach!r}")
+        check_range("half_angle", self.half_angle, 0.0, math.pi)
+        check_array("center", self.center, last_dims=(3,))
+        c = tuple(float(v) for v in np.asarray(self.center, float).reshape(3))
+        z_range = tuple(None if z is None else float(z) for z in self.z_range)
+        if len(z_range) != 2:
+            raise ValueError(f"z_range: expected (low, high), got {self.z_range!r}")
+        z_lo = -math.inf if z_range[0] is None else z_range[0]
+        z_hi = math.inf if z_range[1] is None else z_range[1]
+        half = float(self.half_angle)
+        sector_z = hi * (1.0 if half >= math.pi / 2 else math.sin(half))
+        if not (z_lo < z_hi and z_lo < c[2] + sector_z and z_hi > c[2] - sector_z):
+            raise ValueError(f"z_range: {self.z_range!r} leaves no point of the sector "
+                             f"(z in [{c[2] - sector_z:.3g}, {c[2] + sector_z:.3g}])")
+        for name, value in (("reach", (lo, hi)), ("half_angle", half), ("center", c),
+                            ("z_range", z_range)):
+            object.__setattr__(self, name, value)
+
+
+@dataclasses.dataclass(frozen=True)
+class WorkspaceConfig:
+    """How the tossable workspace is learned (Sec. 5; hashable settings).
+
+    Attributes:
+      sampling: the sector (``sample_points``).
+      chunk_size: points per labeller call and chunk file (``label``).
+      heldout_fraction: labels kept out of the fit for validation (``split``).
+      n_components: K candidates of the BIC sweep (``fit_workspace``).
+      pass_fraction: fraction of the feasible training points that pass delta
+        (``threshold_for``).
+    """
+
+    sampling: SamplingConfig = SamplingConfig()
+    chunk_size: int = CHUNK_SIZE
+    heldout_fraction: float = HELDOUT_FRACTION
+    n_components: tuple[int, ...] = N_COMPONENTS
+    pass_fraction: float = PASS_FRACTION
+
+    def __post_init__(self):
+        if not int(self.chunk_size) >= 1:
+            raise ValueError(f"chunk_size: need an int >= 1, got {self.chunk_size!r}")
+        check_range("heldout_fraction", self.heldout_fraction, 0.0, 1.0 - 1e-12)
+        check_range("pass_fraction", self.pass_fraction, 1e-12, 1.0)
+        ks = tuple(int(k) for k in self.n_components)
+        if not ks or min(ks) < 1:
+            raise ValueError(f"n_components: need K >= 1 candidates, got {self.n_components!r}")
+        object.__setattr__(self, "n_components", ks)
+
+
+# --------------------------------------------------------------------------------------------
+# Sampling and labelling (the dataset of Sec. 5, Fig. 12)
+
+
+def _sector_block(key, n: int, reach, half_angle: float) -> np.ndarray:
+    """(n, 3) points uniform in volume in the sector about +x, drawn with ``key`` in float32
+    whatever the precision mode (the same dataset with and without x64)."""
+    return np.asarray(sample_sector(key, n, reach, half_angle, radial="volume",
+                                    dtype=jnp.float32), float)
+
+
+def sample_points(n: int, *, key, reach=REACH, half_angle: float = HALF_ANGLE, center=CENTER,
+                  z_range=Z_RANGE) -> np.ndarray:
+    """Positions uniform in volume in the sector of Sec. 5 (world frame).
+
+    Points are drawn in blocks of ``BLOCK``; block ``b`` uses the key
+    ``jax.random.fold_in(key, b)`` (its rejection rounds ``fold_in`` once more) and
+    ``shooting.sample_sector(radial="volume")`` in float32, rejecting points outside
+    ``z_range``. The first ``n`` points are therefore the same for every larger ``n``, and the
+    same with and without x64.
+
+    Args:
+      n: number of points.
+      key: a JAX PRNG key (``jax.random.key(seed)``).
+      reach, half_angle, center, z_range: the sector, as in ``SamplingConfig``.
 
     Returns:
       (n, 3) float64 positions.
 
     Raises:
-      ValueError: negative ``n``, bad ``reach``/``half_angle``/``center``, or a ``z_range``
-        that leaves no point of the sector.
+      ValueError: negative ``n``, or a bad sector (``SamplingConfig``).
+      TypeError: ``key`` is not a PRNG key.
     """
     if not (isinstance(n, int | np.integer) and n >= 0):
         raise ValueError(f"n: need an int >= 0, got {n!r}")
-    lo, hi = (float(a) for a in reach)
-    if not 0 <= lo < hi:
-        raise ValueError(f"reach: need 0 <= low < high, got {reach!r}")
-    check_range("half_angle", half_angle, 0.0, math.pi)
-    check_array("center", center, last_dims=(3,))
-    c = np.asarray(center, float).reshape(3)
-    z_lo = -math.inf if z_range[0] is None else float(z_range[0])
-    z_hi = math.inf if z_range[1] is None else float(z_range[1])
-    sector_z = hi * (1.0 if half_angle >= math.pi / 2 else math.sin(half_angle))
-    if not (z_lo < z_hi and z_lo < c[2] + sector_z and z_hi > c[2] - sector_z):
-        raise ValueError(f"z_range: {z_range!r} leaves no point of the sector "
-                         f"(z in [{c[2] - sector_z:.3g}, {c[2] + sector_z:.3g}])")
+    check_key(key)
+    s = SamplingConfig(reach, half_angle, center, z_range)
+    c = np.asarray(s.center)
+    z_lo = -math.inf if s.z_range[0] is None else s.z_range[0]
+    z_hi = math.inf if s.z_range[1] is None else s.z_range[1]
     blocks = []
     for b in range(-(-int(n) // BLOCK)):
-        rng = np.random.default_rng([int(seed), b])
-        kept, count = [], 0
+        block_key = jax.random.fold_in(key, b)
+        kept, count, attempt = [], 0, 0
         while count < BLOCK:
-            x = sample_sector(BLOCK, (lo, hi), half_angle, radial="volume", seed=rng) + c
+            x = _sector_block(jax.random.fold_in(block_key, attempt), BLOCK, s.reach,
+                              s.half_angle) + c
             x = x[(x[:, 2] >= z_lo) & (x[:, 2] <= z_hi)]
             kept.append(x)
             count += len(x)
+            attempt += 1
         blocks.append(np.concatenate(kept)[:BLOCK])
     return np.concatenate(blocks)[:n] if blocks else np.zeros((0, 3))
 
@@ -200,7 +306,7 @@ class LabelledSet(NamedTuple):
       eta: () drag parameter of the object (1/m).
       feasible: (N,) bool, a feasible release state lands on the point.
       status: (N,) int32 ``jaxtoss.planning.release.ReleaseStatus``.
-      landing_error: (N,) landing error of the solver's release (m).
+      landing_error: (N,) landing error of the solver's release (m; inf where it never lands).
       iterations: (N,) int32 SQP iterations.
       heldout: (N,) bool, the held-out validation split (all False before ``split``).
       seconds: () wall time spent labelling, summed over the chunks (first includes compile).
@@ -225,16 +331,15 @@ def _chunk_digest(points: np.ndarray, eta: float, tag: str) -> str:
 def _read_chunk(path: pathlib.Path, n: int):
     """The label arrays and seconds of a chunk file, or None when unreadable or inconsistent."""
     try:
-        with np.load(path, allow_pickle=False) as f:
-            out = {k: np.asarray(f[k]) for k in _LABEL_FIELDS + ("seconds",)}
-    except (OSError, ValueError, KeyError, EOFError):
+        out = read_npz(path, _LABEL_FIELDS + ("seconds",), "label chunk")
+    except (FileNotFoundError, ValueError):
         return None
     if any(out[k].shape != (n,) for k in _LABEL_FIELDS):
         return None
     return out
 
 
-def label(points, eta: float, *, chunk_size: int = 256, out_dir=None, tag: str = "",
+def label(points, eta: float, *, chunk_size: int = CHUNK_SIZE, out_dir=None, tag: str = "",
           labeller: Callable | None = None, progress: Callable[[str], None] | None = print,
           ) -> LabelledSet:
     """Label positions with the release-state solver, in resumable chunks (Sec. 5).
@@ -242,8 +347,9 @@ def label(points, eta: float, *, chunk_size: int = 256, out_dir=None, tag: str =
     Every chunk of ``chunk_size`` points is solved by one call of ``labeller`` (the last chunk
     is padded to ``chunk_size`` by repeating its first point, so that a jitted solver compiles
     once). With ``out_dir``, a chunk is written to ``out_dir/chunk_<digest>.npz`` as soon as
-    it is done, the digest covering the chunk's points, ``eta`` and ``tag``; an existing
-    readable file with that name is reused instead of solving again.
+    it is done (atomically, ``jaxtoss.resources.write_npz``), the digest covering the chunk's
+    points, ``eta`` and ``tag``; an existing readable file with that name is reused instead of
+    solving again.
 
     Args:
       points: (N, 3) positions (world frame, m), e.g. from ``sample_points``.
@@ -261,10 +367,11 @@ def label(points, eta: float, *, chunk_size: int = 256, out_dir=None, tag: str =
       ``LabelledSet`` with ``heldout`` all False.
 
     Raises:
-      ValueError: eagerly, wrong shapes, non-finite points or eta, ``chunk_size < 1``.
+      ValueError: eagerly, wrong shapes, non-finite points, a negative or non-finite eta,
+        ``chunk_size < 1``.
     """
     check_array("points", points, last_dims=(3,))
-    check_array("eta", eta)
+    check_eta(eta)
     x = np.asarray(points, float).reshape(-1, 3)
     if not (isinstance(chunk_size, int | np.integer) and chunk_size >= 1):
         raise ValueError(f"chunk_size: need an int >= 1, got {chunk_size!r}")
@@ -296,9 +403,7 @@ def label(points, eta: float, *, chunk_size: int = 256, out_dir=None, tag: str =
             got["seconds"] = np.asarray(time.perf_counter() - t0)
             runs.append((m, float(got["seconds"])))
             if path is not None:
-                tmp = path.with_name(path.stem + ".tmp.npz")
-                np.savez(tmp, points=pts, eta=float(eta), tag=tag, **got)
-                os.replace(tmp, path)
+                write_npz(path, dict(points=pts, eta=float(eta), tag=tag, **got))
         for k in _LABEL_FIELDS:
             parts[k].append(got[k])
         seconds += float(got["seconds"])
@@ -318,33 +423,29 @@ def label(points, eta: float, *, chunk_size: int = 256, out_dir=None, tag: str =
         seconds=seconds)
 
 
-def split(data: LabelledSet, heldout_fraction: float, seed: int = 0) -> LabelledSet:
+def split(data: LabelledSet, heldout_fraction: float = HELDOUT_FRACTION, *, key) -> LabelledSet:
     """Mark a random ``heldout_fraction`` of the points as held out (validation split).
 
     Args:
       data: the labelled set.
       heldout_fraction: in [0, 1).
-      seed: numpy seed of the permutation.
+      key: a JAX PRNG key of the permutation.
 
     Returns:
       ``data`` with ``heldout`` (N,) set.
     """
     check_range("heldout_fraction", heldout_fraction, 0.0, 1.0 - 1e-12)
+    check_key(key)
     n = len(data.points)
-    pick = np.random.default_rng(seed).permutation(n)[:int(round(heldout_fraction * n))]
+    perm = np.asarray(jax.random.permutation(key, n))
     heldout = np.zeros(n, bool)
-    heldout[pick] = True
+    heldout[perm[:round(heldout_fraction * n)]] = True
     return data._replace(heldout=heldout)
 
 
 def save_labels(path, data: LabelledSet, info: dict | None = None) -> pathlib.Path:
     """Write a labelled set to ``.npz`` (its fields plus ``info`` as JSON). Returns the path."""
-    path = pathlib.Path(path)
-    if path.suffix != ".npz":
-        path = path.with_name(path.name + ".npz")
-    np.savez(path, **{k: np.asarray(v) for k, v in data._asdict().items()},
-             info=np.asarray(json.dumps(info or {})))
-    return path
+    return write_npz(path, {**data._asdict(), "info": json.dumps(info or {})})
 
 
 def load_labels(path) -> tuple[LabelledSet, dict]:
@@ -379,13 +480,10 @@ def load_labels(path) -> tuple[LabelledSet, dict]:
 # The model (Eq. 30 and delta_toss)
 
 
-@jax.tree_util.register_static
-class _Text(str):
-    """A string carried as static pytree metadata (hashable; no leaves)."""
-
-
-class TossableWorkspace(NamedTuple):
-    """The learned tossable workspace of one object (a pytree; build with ``from_gmm``).
+@dataclasses.dataclass(frozen=True, eq=False)
+class TossableWorkspace:
+    """The learned tossable workspace of one object (a registered pytree; build with
+    ``from_gmm``, read with ``load`` or ``default``).
 
     Attributes:
       gmm: ``mixture.GMM`` of the feasible positions: weights (K,), means (K, 3),
@@ -394,15 +492,17 @@ class TossableWorkspace(NamedTuple):
         lower-triangular whitening factors (K, 3, 3)), precomputed for the queries.
       threshold: () ``delta_toss``, the likelihood (1/m^3) a tossable position reaches.
       eta: () drag parameter of the object the workspace was trained for (1/m).
-      info_json: static JSON text: training configuration, dataset size, timings and
-        held-out metrics.
+      info_json: static metadata (a meta field of the pytree): JSON text of the training
+        configuration, dataset size, timings and held-out metrics.
+
+    Equality is identity (the fields are arrays); ``replace`` makes a changed copy.
     """
 
     gmm: mixture.GMM
     factors: mixture.CholeskyMixture
     threshold: jax.Array
     eta: jax.Array
-    info_json: _Text = _Text("{}")
+    info_json: str = "{}"
 
     # ---- construction and files ------------------------------------------------------------
 
@@ -418,13 +518,14 @@ class TossableWorkspace(NamedTuple):
         gmm = mixture.GMM(*(jnp.asarray(a) for a in gmm))
         if gmm.means.ndim != 2 or gmm.means.shape[-1] != 3:
             raise ValueError(f"gmm: need means of shape (K, 3), got {gmm.means.shape}")
-        for name, value, low in (("threshold", threshold, 1e-300), ("eta", eta, 0.0)):
-            if not is_traced(value):
-                check_array(name, value)
-                check_range(name, value, low, math.inf)
+        if not is_traced(threshold):
+            check_array("threshold", threshold)
+            if not float(threshold) > 0:
+                raise ValueError(f"threshold: need a positive value (1/m^3), got {threshold!r}")
+        check_eta(eta)
         dtype = gmm.means.dtype
         return cls(gmm, mixture.factorize(gmm), jnp.asarray(threshold, dtype),
-                   jnp.asarray(eta, dtype), _Text(json.dumps(info or {}, sort_keys=True)))
+                   jnp.asarray(eta, dtype), json.dumps(info or {}, sort_keys=True))
 
     @classmethod
     def default(cls) -> TossableWorkspace:
@@ -466,20 +567,23 @@ class TossableWorkspace(NamedTuple):
         return cls.from_gmm(gmm, threshold, eta, info)
 
     def save(self, path: str | os.PathLike) -> pathlib.Path:
-        """Write to ``.npz`` (GMM, threshold, eta, info as JSON). Returns the path."""
-        path = pathlib.Path(path)
-        if path.suffix != ".npz":
-            path = path.with_name(path.name + ".npz")
+        """Write to ``.npz`` (GMM, threshold, eta, info as JSON; ``resources.write_npz``).
+        Returns the path."""
         meta = {"format": _FORMAT, "version": _VERSION, "info": self.info}
-        np.savez(path, weights=np.asarray(self.gmm.weights), means=np.asarray(self.gmm.means),
-                 covariances=np.asarray(self.gmm.covariances),
-                 threshold=np.asarray(self.threshold), eta=np.asarray(self.eta),
-                 meta=np.asarray(json.dumps(meta, sort_keys=True)))
-        return path
+        return write_npz(path, {
+            "weights": self.gmm.weights, "means": self.gmm.means,
+            "covariances": self.gmm.covariances, "threshold": self.threshold, "eta": self.eta,
+            "meta": json.dumps(meta, sort_keys=True)})
 
     def astype(self, dtype) -> TossableWorkspace:
         """The same workspace with every array cast to ``dtype``."""
         return jax.tree.map(lambda a: jnp.asarray(a, dtype), self)
+
+    def replace(self, **changes) -> TossableWorkspace:
+        """A copy with some fields changed (``info=dict`` sets ``info_json``)."""
+        if "info" in changes:
+            changes["info_json"] = json.dumps(changes.pop("info"), sort_keys=True)
+        return dataclasses.replace(self, **changes)
 
     # ---- properties ------------------------------------------------------------------------
 
@@ -498,13 +602,13 @@ class TossableWorkspace(NamedTuple):
         """Floating dtype of the parameters."""
         return self.gmm.means.dtype
 
-    def check_eta(self, eta, rtol: float = 1e-2) -> None:
+    def check_eta(self, eta, tol: float = ETA_MATCH_TOL) -> None:
         """Raise ``ValueError`` when ``eta`` is not the object this workspace was trained for
-        (relative tolerance ``rtol``); eager only (a no-op on traced values)."""
+        (relative tolerance ``tol``); eager only (a no-op on traced values)."""
         if is_traced(eta, self.eta):
             return
         mine = float(self.eta)
-        if not abs(float(eta) - mine) <= rtol * max(abs(mine), 1e-12):
+        if not abs(float(eta) - mine) <= tol * max(abs(mine), 1e-12):
             raise ValueError(f"eta: this tossable workspace was trained for eta = {mine:.6g} "
                              f"1/m, got {float(eta):.6g}; train one for this object with "
                              f"experiments/make_workspace.py eta={float(eta):.6g}")
@@ -513,6 +617,8 @@ class TossableWorkspace(NamedTuple):
 
     def log_likelihood(self, x) -> jax.Array:
         """Log of Eq. 30, ``log sum_k pi_k N(x | mu_k, Sigma_k)``.
+
+        Broadcasts over leading batch dimensions.
 
         Args:
           x: (..., 3) positions (world frame, m).
@@ -523,11 +629,12 @@ class TossableWorkspace(NamedTuple):
         Raises:
           ValueError: eagerly, when the last dimension of ``x`` is not 3.
         """
-        x, batch = _flat(x)
-        return _log_likelihood_flat(self, x).reshape(batch)
+        return _query(_log_likelihood_jit, self, x)
 
     def likelihood(self, x) -> jax.Array:
         """Eq. 30, the mixture density ``P(x | M_toss)`` (1/m^3); 0 where ``x`` is not finite.
+
+        Broadcasts over leading batch dimensions.
 
         Args:
           x: (..., 3) positions (world frame, m).
@@ -535,11 +642,12 @@ class TossableWorkspace(NamedTuple):
         Returns:
           (...,) density.
         """
-        x, batch = _flat(x)
-        return jnp.exp(_log_likelihood_flat(self, x)).reshape(batch)
+        return _query(_likelihood_jit, self, x)
 
     def is_tossable(self, x) -> jax.Array:
         """Whether ``P(x | M_toss) >= delta_toss`` (Sec. 5); False where ``x`` is not finite.
+
+        Broadcasts over leading batch dimensions.
 
         Args:
           x: (..., 3) positions (world frame, m).
@@ -547,58 +655,69 @@ class TossableWorkspace(NamedTuple):
         Returns:
           (...,) bool.
         """
-        x, batch = _flat(x)
-        return _is_tossable_flat(self, x).reshape(batch)
+        return _query(_is_tossable_jit, self, x)
 
 
-def _flat(x):
-    """(..., 3) -> ((n, 3) floating array, batch shape); eager shape check."""
+jax.tree_util.register_dataclass(TossableWorkspace,
+                                 data_fields=["gmm", "factors", "threshold", "eta"],
+                                 meta_fields=["info_json"])
+
+
+def _query(kernel, ws: TossableWorkspace, x):
+    """A single-point kernel ``kernel(ws, x (3,))`` over the leading dimensions of ``x``."""
     check_array("x", x, last_dims=(3,), finite=False)
     x = jnp.asarray(x)
     if not jnp.issubdtype(x.dtype, jnp.floating):
         x = x.astype(jnp.result_type(float))
-    return x.reshape(-1, 3), x.shape[:-1]
-
-
-def _cast(ws: TossableWorkspace, dtype) -> TossableWorkspace:
-    return jax.tree.map(lambda a: a.astype(dtype), ws)
+    return broadcast_apply(functools.partial(kernel, ws), (x,), (1,))
 
 
 @highest_precision
 def _log_density(factors: mixture.CholeskyMixture, x):
-    """x: (n, D) finite -> (n,) log mixture density, by unrolled lower-triangular whitening;
-    ``-inf`` (not NaN) for points so far away that the quadratic forms overflow.
+    """x: (D,) finite -> () log mixture density, by unrolled lower-triangular whitening;
+    ``-inf`` (not NaN) for a point so far away that the quadratic forms overflow.
 
-    ``z_i = sum_{j <= i} W_ij (x_j - mu_j)`` for every component, fused elementwise (XLA keeps
-    it one loop over the points; no (n, K, D) array in memory on GPU).
+    ``z_i = sum_{j <= i} W_ij (x_j - mu_j)`` for every component, elementwise (vmapped over
+    points, XLA fuses it into one loop; no (n, K, D) array in memory on GPU).
     """
-    d = x[:, None, :] - factors.mean  # (n, K, D)
+    d = x - factors.mean  # (K, D)
     w = factors.whiten
     quad = 0.0
     for i in range(x.shape[-1]):
-        z = sum(w[:, i, j] * d[..., j] for j in range(i + 1))
+        z = sum(w[:, i, j] * d[:, j] for j in range(i + 1))
         quad = quad + z * z
-    q = factors.log_norm - 0.5 * quad  # (n, K); -inf where z * z overflows (x far away)
-    top = jnp.max(q, axis=-1)
+    q = factors.log_norm - 0.5 * quad  # (K,); -inf where z * z overflows (x far away)
+    top = jnp.max(q)
     finite = jnp.isfinite(top)
     shift = jnp.where(finite, top, 0.0)
-    out = shift + jnp.log(jnp.sum(jnp.exp(q - shift[:, None]), axis=-1))
+    out = shift + jnp.log(jnp.sum(jnp.exp(q - shift)))
     return jnp.where(finite, out, -jnp.inf)
 
 
-@jax.jit
-def _log_likelihood_flat(ws: TossableWorkspace, x):
+def _log_likelihood_one(ws: TossableWorkspace, x):
+    """ws: the workspace; x: (3,) one position -> () log-likelihood (single instance)."""
     dtype = jnp.result_type(ws.dtype, x.dtype)
-    ws, x = _cast(ws, dtype), x.astype(dtype)
-    finite = jnp.all(jnp.isfinite(x), axis=-1)
-    safe = jnp.where(finite[:, None], x, ws.factors.mean[0])
-    return jnp.where(finite, _log_density(ws.factors, safe), -jnp.inf)
+    factors = jax.tree.map(lambda a: a.astype(dtype), ws.factors)
+    x = x.astype(dtype)
+    finite = jnp.all(jnp.isfinite(x))
+    safe = jnp.where(finite, x, factors.mean[0])
+    return jnp.where(finite, _log_density(factors, safe), -jnp.inf)
 
 
-@jax.jit
-def _is_tossable_flat(ws: TossableWorkspace, x):
-    ll = _log_likelihood_flat(ws, x)
+def _likelihood_one(ws: TossableWorkspace, x):
+    return jnp.exp(_log_likelihood_one(ws, x))
+
+
+def _is_tossable_one(ws: TossableWorkspace, x):
+    ll = _log_likelihood_one(ws, x)
     return ll >= jnp.log(ws.threshold.astype(ll.dtype))
+
+
+# One compiled kernel per workspace structure, dtype and batch bucket for eager calls; inside
+# a caller's jit or vmap they simply inline.
+_log_likelihood_jit = jax.jit(_log_likelihood_one)
+_likelihood_jit = jax.jit(_likelihood_one)
+_is_tossable_jit = jax.jit(_is_tossable_one)
 
 
 @functools.lru_cache(maxsize=2)
@@ -614,8 +733,8 @@ def threshold_for(log_likelihoods, pass_fraction: float = PASS_FRACTION) -> floa
     """delta such that at least ``pass_fraction`` of the given points have likelihood >= delta.
 
     The largest such value is the likelihood of the ``floor((1 - pass_fraction) N)``-th
-    smallest point; it is lowered by a relative 1e-5 so that round-off in a later query of
-    that very point cannot drop it below.
+    smallest point; it is lowered by the relative ``THRESHOLD_MARGIN`` so that round-off in a
+    later query of that very point cannot drop it below.
 
     Args:
       log_likelihoods: (N,) log-likelihoods of the feasible training points, N >= 1.
@@ -628,28 +747,32 @@ def threshold_for(log_likelihoods, pass_fraction: float = PASS_FRACTION) -> floa
     ll = np.sort(np.asarray(log_likelihoods, np.float64).reshape(-1))
     if ll.size == 0 or not np.all(np.isfinite(ll)):
         raise ValueError("log_likelihoods: need at least one value, all finite")
-    m = min(int(math.floor((1.0 - pass_fraction) * ll.size + 1e-9)), ll.size - 1)
+    # floor of (1 - f) N, robust to f N landing a hair below an integer in floating point
+    m = min(math.floor((1.0 - pass_fraction) * ll.size + _FLOOR_SLACK), ll.size - 1)
     edge = ll[m]
-    return float(math.exp(edge - 1e-5 * max(1.0, abs(edge))))
+    return float(math.exp(edge - THRESHOLD_MARGIN * max(1.0, abs(edge))))
 
 
-def fit_workspace(points, feasible, *, eta: float = BOX_ETA,
-                  n_components: int | Sequence[int] = N_COMPONENTS, seed: int = 0,
+_FLOOR_SLACK = 1e-9
+
+
+def fit_workspace(points, feasible, *, key, eta: float = BOX_ETA,
+                  n_components: int | Sequence[int] = N_COMPONENTS,
                   pass_fraction: float = PASS_FRACTION, info: dict | None = None,
-                  **fit_kwargs) -> tuple[TossableWorkspace, mixture.BICResult]:
+                  em_config: mixture.EMConfig | None = None,
+                  ) -> tuple[TossableWorkspace, mixture.BICResult]:
     """Fit the tossable workspace: GMM of the feasible points (BIC over K) and delta (Sec. 5).
 
     Args:
       points: (N, 3) labelled positions (world frame, m).
       feasible: (N,) bool solver labels; only the feasible points are fitted.
       eta: the object's drag parameter (1/m), stored in the model.
+      key: JAX PRNG key of EM's k-means++ initialisation (split over the K candidates).
       n_components: K, or the K candidates of ``mixture.select_bic`` (lowest BIC kept).
-      seed: seed of EM's k-means++ (``jax.random.key(seed)``).
       pass_fraction: fraction of the feasible points that must pass (``threshold_for``).
       info: dict stored in the model; ``delta_relative`` (delta over the largest training
         likelihood), ``n_feasible`` and the BIC sweep are added.
-      **fit_kwargs: EM options of ``mixture.fit`` (max_iter, tol, reg_covar, n_init,
-        kmeans_iter, chunk_size).
+      em_config: ``mixture.EMConfig`` of every EM fit; None: its defaults.
 
     Returns:
       ``(TossableWorkspace, mixture.BICResult)``; the model's dtype is the data's (float32,
@@ -657,8 +780,10 @@ def fit_workspace(points, feasible, *, eta: float = BOX_ETA,
 
     Raises:
       ValueError: wrong shapes, non-finite points, fewer feasible points than the largest K.
+      TypeError: ``key`` is not a PRNG key.
     """
     check_array("points", points, last_dims=(3,))
+    check_key(key)
     x = np.asarray(points)
     f = np.asarray(feasible)
     if x.ndim != 2 or f.shape != (x.shape[0],) or f.dtype != bool:
@@ -670,12 +795,12 @@ def fit_workspace(points, feasible, *, eta: float = BOX_ETA,
              else tuple(int(k) for k in n_components))
     if len(data) < max(cands):
         raise ValueError(f"feasible: {len(data)} feasible points, fewer than K = {max(cands)}")
-    gmm, res = mixture.select_bic(data, cands, jax.random.key(seed), **fit_kwargs)
+    gmm, res = mixture.select_bic(data, cands, key, config=em_config)
     ws = TossableWorkspace.from_gmm(gmm, 1.0, eta)
     ll = np.asarray(ws.log_likelihood(data), np.float64)
     delta = threshold_for(ll, pass_fraction)
     out = dict(info or {})
-    out.update(n_feasible=int(len(data)), n_components=ws.n_components, delta=delta,
+    out.update(n_feasible=len(data), n_components=ws.n_components, delta=delta,
                delta_relative=float(delta / np.exp(ll.max())), pass_fraction=pass_fraction,
                likelihood_max_train=float(np.exp(ll.max())),
                bic={str(k): float(b) for k, b in zip(res.n_components, res.bic, strict=True)})
@@ -715,9 +840,11 @@ def evaluate(ws: TossableWorkspace, points, feasible) -> dict:
 
     Returns:
       dict with ``n``, ``n_feasible``, ``recall`` (feasible points predicted tossable),
-      ``precision`` (predicted tossable points that are feasible; NaN when none is predicted),
-      ``accuracy``, ``false_positive_rate``, ``predicted_fraction`` and ``auc`` (area under the
-      ROC curve of the log-likelihood; NaN with a single class).
+      ``precision`` (predicted tossable points that are feasible), ``accuracy``,
+      ``false_positive_rate``, ``predicted_fraction`` and ``auc`` (area under the ROC curve
+      of the log-likelihood). A ratio with nothing to count (no feasible point for the
+      recall, none predicted for the precision, a single class for the AUC, no point at all)
+      is None (JSON null), never NaN.
     """
     check_array("points", points, last_dims=(3,), finite=False)
     y = np.asarray(feasible, bool).reshape(-1)
@@ -732,10 +859,10 @@ def evaluate(ws: TossableWorkspace, points, feasible) -> dict:
     return {
         "n": int(y.size),
         "n_feasible": int(y.sum()),
-        "recall": float(tp / y.sum()) if y.any() else float("nan"),
-        "precision": float(tp / pred.sum()) if pred.any() else float("nan"),
-        "accuracy": float(np.mean(pred == y)) if y.size else float("nan"),
-        "false_positive_rate": float(np.sum(pred & ~y) / max((~y).sum(), 1)),
-        "predicted_fraction": float(np.mean(pred)) if y.size else float("nan"),
-        "auc": float(np.trapezoid(tpr, fpr)) if both else float("nan"),
+        "recall": float(tp / y.sum()) if y.any() else None,
+        "precision": float(tp / pred.sum()) if pred.any() else None,
+        "accuracy": float(np.mean(pred == y)) if y.size else None,
+        "false_positive_rate": float(np.sum(pred & ~y) / (~y).sum()) if (~y).any() else None,
+        "predicted_fraction": float(np.mean(pred)) if y.size else None,
+        "auc": float(np.trapezoid(tpr, fpr)) if both else None,
     }

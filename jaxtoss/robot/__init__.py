@@ -2,9 +2,12 @@
 
 Modules, one concept each: ``arm`` (one iiwa: pytree, FK, geometric Jacobians), ``loaders``
 (MJCF via mujoco, URDF via pytorch-kinematics), ``grasp`` (G_o, J_o, J_c), ``dual_arm`` (two
-arms and their grasp), ``closure`` (the grasp at the position level: the pads' pose error,
-projection onto the grasp, grasp IK, the measures of a held box), ``scene`` (the MuJoCo scene
-with a configurable layout).
+arms and their grasp; ``RobotConfig``, the layout's settings), ``closure`` (the grasp at the
+position level: the pads' pose error, projection onto the grasp, grasp IK, the measures of a
+held box), ``scene`` (the MuJoCo scene with a configurable layout).
+
+The kinematics and grasp functions are single instance (one ``q``); batch them with
+``jax.vmap``.
 """
 
 from jaxtoss.robot.arm import (
@@ -17,14 +20,6 @@ from jaxtoss.robot.arm import (
     rpy_to_matrix,
     tool_kinematics,
 )
-from jaxtoss.robot.dual_arm import (
-    DEFAULT_BASE_POSITIONS,
-    DualArm,
-    GraspKinematics,
-    ToolKinematics,
-    dual_grasp_kinematics,
-    dual_tool_kinematics,
-)
 from jaxtoss.robot.closure import (
     PAPER_BOX_SIZE,
     GraspMeasures,
@@ -35,6 +30,17 @@ from jaxtoss.robot.closure import (
     project_to_grasp,
     relative_jacobian,
     tool_pose_ik,
+)
+from jaxtoss.robot.dual_arm import (
+    DEFAULT_BASE_POSITIONS,
+    DEFAULT_LEFT,
+    DEFAULT_RIGHT,
+    DualArm,
+    GraspKinematics,
+    RobotConfig,
+    ToolKinematics,
+    dual_grasp_kinematics,
+    dual_tool_kinematics,
 )
 from jaxtoss.robot.grasp import (
     GRASP_ROTATIONS,
@@ -50,26 +56,29 @@ from jaxtoss.robot.scene import load_scene, scene_xml
 
 __all__ = [
     "ARM_MODELS",
+    "DEFAULT_BASE_POSITIONS",
+    "DEFAULT_LEFT",
+    "DEFAULT_RIGHT",
+    "DEFAULT_TOOL_LENGTH",
+    "GRASP_ROTATIONS",
+    "PAPER_BOX_SIZE",
     "Arm",
     "ArmKinematics",
-    "DEFAULT_BASE_POSITIONS",
-    "DEFAULT_TOOL_LENGTH",
     "DualArm",
-    "GRASP_ROTATIONS",
     "GraspKinematics",
     "GraspMeasures",
-    "PAPER_BOX_SIZE",
+    "RobotConfig",
     "ToolKinematics",
     "box_grasp_poses",
     "default_start",
-    "grasp_configuration",
-    "grasp_error",
-    "grasp_measures",
     "dual_grasp_kinematics",
     "dual_tool_kinematics",
     "flange_kinematics",
+    "grasp_configuration",
+    "grasp_error",
     "grasp_jacobians",
     "grasp_matrix",
+    "grasp_measures",
     "grasp_pinv",
     "load_arm_mjcf",
     "load_arm_urdf",

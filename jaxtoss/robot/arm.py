@@ -40,10 +40,10 @@ from jaxtoss._precision import highest_precision
 
 __all__ = [
     "ARM_MODELS",
+    "DEFAULT_TOOL_LENGTH",
     "Arm",
     "ArmKinematics",
     "ChainParams",
-    "DEFAULT_TOOL_LENGTH",
     "chain_kinematics",
     "chain_params",
     "flange_kinematics",
@@ -70,8 +70,8 @@ _DDQ_MAX = (10.0, 10.0, 10.0, 10.0, 15.0, 15.0, 20.0)  # assumption, see the mod
 
 #: The built-in arm models, from ``reference/setup.md``; the assets are written from these.
 ARM_MODELS = {
-    "iiwa14": dict(
-        joint_xyz=(
+    "iiwa14": {
+        "joint_xyz": (
             (0, 0, 0.1575),
             (0, 0, 0.2025),
             (0, 0.2045, 0),
@@ -80,15 +80,15 @@ ARM_MODELS = {
             (0, 0, 0.2155),
             (0, 0.081, 0),
         ),
-        joint_rpy=_RPY,
-        flange_xyz=(0, 0, 0.045 + 0.0212),
-        q_max=_Q_MAX,
-        dq_max=(1.4835, 1.4835, 1.7453, 1.3090, 2.2689, 2.3562, 2.3562),
-        ddq_max=_DDQ_MAX,
-        effort_max=(320, 320, 176, 176, 110, 40, 40),
-    ),
-    "iiwa7": dict(
-        joint_xyz=(
+        "joint_rpy": _RPY,
+        "flange_xyz": (0, 0, 0.045 + 0.0212),
+        "q_max": _Q_MAX,
+        "dq_max": (1.4835, 1.4835, 1.7453, 1.3090, 2.2689, 2.3562, 2.3562),
+        "ddq_max": _DDQ_MAX,
+        "effort_max": (320, 320, 176, 176, 110, 40, 40),
+    },
+    "iiwa7": {
+        "joint_xyz": (
             (0, 0, 0.15),
             (0, 0, 0.19),
             (0, 0.21, 0),
@@ -97,13 +97,13 @@ ARM_MODELS = {
             (0, 0.0607, 0.19),
             (0, 0.081, 0.0607),
         ),
-        joint_rpy=_RPY,
-        flange_xyz=(0, 0, 0.045),
-        q_max=_Q_MAX,
-        dq_max=(1.7104, 1.7104, 1.7453, 2.2689, 2.4435, 3.1416, 3.1416),
-        ddq_max=_DDQ_MAX,
-        effort_max=(176, 176, 110, 110, 110, 40, 40),
-    ),
+        "joint_rpy": _RPY,
+        "flange_xyz": (0, 0, 0.045),
+        "q_max": _Q_MAX,
+        "dq_max": (1.7104, 1.7104, 1.7453, 2.2689, 2.4435, 3.1416, 3.1416),
+        "ddq_max": _DDQ_MAX,
+        "effort_max": (176, 176, 110, 110, 110, 40, 40),
+    },
 }
 
 DEFAULT_TOOL_LENGTH = 0.115  # reference/setup.md, "End-effector tool" (authors' simulation)
@@ -111,6 +111,8 @@ DEFAULT_TOOL_LENGTH = 0.115  # reference/setup.md, "End-effector tool" (authors'
 
 def rpy_to_matrix(rpy) -> np.ndarray:
     """URDF roll-pitch-yaw to a rotation matrix, ``R = Rz(yaw) Ry(pitch) Rx(roll)``.
+
+    Single instance; batch with ``jax.vmap``.
 
     Args:
       rpy: (3,) roll, pitch, yaw in radians.
@@ -187,6 +189,8 @@ class Arm:
     def flange_pose(self, q) -> tuple[jax.Array, jax.Array]:
         """Flange frame (end of link 7) in the arm's base frame.
 
+        Single instance; batch with ``jax.vmap``.
+
         Args:
           q: (7,) joint angles.
 
@@ -198,6 +202,8 @@ class Arm:
 
     def flange_jacobian(self, q) -> jax.Array:
         """Geometric Jacobian of the flange frame in the base frame.
+
+        Single instance; batch with ``jax.vmap``.
 
         Args:
           q: (7,) joint angles.
@@ -212,6 +218,8 @@ class Arm:
     def tool_pose(self, q) -> tuple[jax.Array, jax.Array]:
         """Tool (pad) frame in the world frame.
 
+        Single instance; batch with ``jax.vmap``.
+
         Args:
           q: (7,) joint angles.
 
@@ -224,6 +232,8 @@ class Arm:
     def tool_jacobian(self, q) -> jax.Array:
         """Geometric Jacobian of the tool frame in the world frame.
 
+        Single instance; batch with ``jax.vmap``.
+
         Args:
           q: (7,) joint angles.
 
@@ -234,6 +244,8 @@ class Arm:
 
     def link_points(self, q) -> jax.Array:
         """Points of the arm's link polyline in the world frame (for drawing).
+
+        Single instance; batch with ``jax.vmap``.
 
         Args:
           q: (7,) joint angles.
@@ -325,7 +337,8 @@ def _compose(t: jax.Array, m: jax.Array) -> jax.Array:
     """(..., 3, 4) rigid transforms [R | p]: ``t * m``.
 
     Written as broadcast products, not ``@``: XLA fuses these into one kernel per joint,
-    while each tiny ``dot`` is a kernel launch of its own (5-8x slower per call on a CPU).
+    while each tiny ``dot`` is a kernel launch of its own (slower per call on a CPU;
+    docs/robot.md).
     """
     last = jnp.asarray([0.0, 0.0, 0.0, 1.0], t.dtype)
     out = t[..., :, 3:4] * last
@@ -338,7 +351,8 @@ def _compose(t: jax.Array, m: jax.Array) -> jax.Array:
 def chain_kinematics(params: ChainParams, q, *, tool: bool, world: bool) -> ArmKinematics:
     """Pose and geometric Jacobian of the flange or tool frame (pure, unchecked).
 
-    Leaves of ``params`` and ``q`` may carry the same leading axes (e.g. two stacked arms).
+    Broadcasts over leading batch dimensions: leaves of ``params`` and ``q`` may carry the
+    same leading axes (e.g. two stacked arms, ``stack_chains``).
 
     Args:
       params: the chain (``chain_params`` / ``stack_chains``).
@@ -385,6 +399,8 @@ def chain_kinematics(params: ChainParams, q, *, tool: bool, world: bool) -> ArmK
 def flange_kinematics(arm: Arm, q) -> ArmKinematics:
     """Flange pose and Jacobian in the base frame (pure, unchecked).
 
+    Single instance; batch with ``jax.vmap``.
+
     Args:
       arm: the arm.
       q: (7,) joint angles.
@@ -397,6 +413,8 @@ def flange_kinematics(arm: Arm, q) -> ArmKinematics:
 
 def tool_kinematics(arm: Arm, q) -> ArmKinematics:
     """Tool pose and Jacobian in the world frame (pure, unchecked).
+
+    Single instance; batch with ``jax.vmap``.
 
     Args:
       arm: the arm.

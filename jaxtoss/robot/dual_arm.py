@@ -8,15 +8,22 @@ x forward, z up; by default the left arm (base at y = +0.51) is an iiwa 7 and th
 object frame at the midpoint of the two tool points.
 
 Methods are pure (jit-able, the ``DualArm`` may be closed over or passed as a pytree); the
-eager calls check ``q`` and raise ``ValueError`` naming it. Batch with ``jax.vmap``.
+eager calls check ``q`` and raise ``ValueError`` naming it. Single instance; batch with
+``jax.vmap``.
+
+``RobotConfig`` (the arms and their layout) is the one source of the layout's defaults:
+``DualArm.default`` and ``DualArm.from_config`` take them from it, and Hydra apps get it as the
+structured config ``robot/default`` (``jaxtoss.config``; keys ``left``, ``right``,
+``base_positions``, ``tool_length``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from collections.abc import Mapping
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -24,14 +31,24 @@ import numpy as np
 
 from jaxtoss._precision import highest_precision
 from jaxtoss.resources import asset_path
-from jaxtoss.robot.arm import DEFAULT_TOOL_LENGTH, Arm, _check_q, chain_kinematics, stack_chains
+from jaxtoss.robot.arm import (
+    ARM_MODELS,
+    DEFAULT_TOOL_LENGTH,
+    Arm,
+    _check_q,
+    chain_kinematics,
+    stack_chains,
+)
 from jaxtoss.robot.grasp import grasp_jacobians, grasp_matrix, object_pose_from_tools
 from jaxtoss.robot.loaders import load_arm_mjcf, load_mjcf_model
 
 __all__ = [
     "DEFAULT_BASE_POSITIONS",
+    "DEFAULT_LEFT",
+    "DEFAULT_RIGHT",
     "DualArm",
     "GraspKinematics",
+    "RobotConfig",
     "ToolKinematics",
     "dual_grasp_kinematics",
     "dual_tool_kinematics",
@@ -39,6 +56,54 @@ __all__ = [
 
 #: (2, 3) default base positions, left first (reference/setup.md, "Frames").
 DEFAULT_BASE_POSITIONS = ((0.0, 0.51, 0.0), (0.0, -0.51, 0.0))
+#: The left arm's model (base at +y): a choice, the authors' lab had the iiwa 7 there.
+DEFAULT_LEFT = "iiwa7"
+#: The right arm's model (base at -y).
+DEFAULT_RIGHT = "iiwa14"
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotConfig:
+    """The dual arm: which arm is where (hashable settings; the one source of the defaults).
+
+    Attributes:
+      left: model of the left arm (base at +y), a key of ``ARM_MODELS``.
+      right: model of the right arm (base at -y).
+      base_positions: (2, 3) base positions in the world frame, left first; both bases face
+        +x. (Typed as a pair of anything: OmegaConf has no nested tuple types; the values are
+        checked here.)
+      tool_length: pad distance beyond each flange along flange z (m): the authors'
+        simulation; 0.175 / 0.195 m on the real arms.
+
+    Raises:
+      ValueError: an unknown model, base positions not (2, 3) finite, a negative or
+        non-finite tool length; the message names the key.
+    """
+
+    left: str = DEFAULT_LEFT
+    right: str = DEFAULT_RIGHT
+    base_positions: tuple[Any, Any] = DEFAULT_BASE_POSITIONS
+    tool_length: float = DEFAULT_TOOL_LENGTH
+
+    def __post_init__(self):
+        for name in ("left", "right"):
+            if getattr(self, name) not in ARM_MODELS:
+                raise ValueError(f"{name}: expected one of {sorted(ARM_MODELS)}, got "
+                                 f"{getattr(self, name)!r}")
+        try:
+            base = tuple(tuple(float(c) for c in row) for row in self.base_positions)
+        except (TypeError, ValueError):
+            base = ()
+        if len(base) != 2 or any(len(row) != 3 for row in base) or not all(
+                math.isfinite(c) for row in base for c in row):
+            raise ValueError(f"base_positions: expected (2, 3) finite positions (m), got "
+                             f"{self.base_positions!r}")
+        object.__setattr__(self, "base_positions", base)
+        length = float(self.tool_length)
+        if not (math.isfinite(length) and length >= 0):
+            raise ValueError(f"tool_length: expected a finite length >= 0 (m), got "
+                             f"{self.tool_length!r}")
+        object.__setattr__(self, "tool_length", length)
 
 
 class ToolKinematics(NamedTuple):
@@ -115,8 +180,8 @@ class DualArm:
     @classmethod
     def default(
         cls,
-        left: str = "iiwa7",
-        right: str = "iiwa14",
+        left: str = DEFAULT_LEFT,
+        right: str = DEFAULT_RIGHT,
         *,
         base_positions=DEFAULT_BASE_POSITIONS,
         tool_length: float = DEFAULT_TOOL_LENGTH,
@@ -128,28 +193,36 @@ class DualArm:
           right: model of the right arm.
           base_positions: (2, 3) base positions, left first; both bases face +x.
           tool_length: pad distance beyond each flange (m).
+
+        Raises:
+          ValueError: as ``RobotConfig``.
         """
-        base = np.asarray(base_positions, dtype=np.float64)
-        if base.shape != (2, 3):
-            raise ValueError(f"base_positions: expected shape (2, 3), got {base.shape}")
-        arms = tuple(
-            _shipped_arm(model).replace(
-                base_position=base[i], tool_length=np.asarray(float(tool_length))
-            )
-            for i, model in enumerate((left, right))
-        )
-        return cls(arms)
+        return cls.from_config(RobotConfig(left, right, base_positions, tool_length))
 
     @classmethod
-    def from_config(cls, cfg: Mapping) -> DualArm:
-        """From a mapping like ``configs/robot/default.yaml`` (keys ``left``, ``right``,
-        ``base_positions``, ``tool_length``; missing keys take the defaults)."""
-        return cls.default(
-            cfg.get("left", "iiwa7"),
-            cfg.get("right", "iiwa14"),
-            base_positions=cfg.get("base_positions", DEFAULT_BASE_POSITIONS),
-            tool_length=cfg.get("tool_length", DEFAULT_TOOL_LENGTH),
+    def from_config(cls, cfg: RobotConfig | Mapping = RobotConfig()) -> DualArm:
+        """From a ``RobotConfig`` or a mapping of its keys (``left``, ``right``,
+        ``base_positions``, ``tool_length``; missing keys take the defaults), e.g. the Hydra
+        node of the structured config ``robot/default``.
+
+        Raises:
+          ValueError: an unknown key, or a value ``RobotConfig`` refuses (the message names
+            the key).
+        """
+        if not isinstance(cfg, RobotConfig):
+            known = {f.name for f in dataclasses.fields(RobotConfig)}
+            unknown = sorted(set(cfg) - known)
+            if unknown:
+                raise ValueError(f"unknown key(s) {unknown}; expected some of {sorted(known)}")
+            cfg = RobotConfig(**{k: cfg[k] for k in cfg})
+        base = np.asarray(cfg.base_positions, dtype=np.float64)
+        arms = tuple(
+            _shipped_arm(model).replace(
+                base_position=base[i], tool_length=np.asarray(cfg.tool_length)
+            )
+            for i, model in enumerate((cfg.left, cfg.right))
         )
+        return cls(arms)
 
     @classmethod
     def from_mjcf(cls, source=None, prefixes: tuple[str, str] = ("left/", "right/")) -> DualArm:
@@ -167,6 +240,8 @@ class DualArm:
     def tool_kinematics(self, q) -> ToolKinematics:
         """Both tools' poses and Jacobians in the world frame.
 
+        Single instance; batch with ``jax.vmap``.
+
         Args:
           q: (14,) joint angles, left arm first.
         """
@@ -174,6 +249,8 @@ class DualArm:
 
     def tool_poses(self, q) -> tuple[jax.Array, jax.Array]:
         """Tool frames in the world frame.
+
+        Single instance; batch with ``jax.vmap``.
 
         Args:
           q: (14,) joint angles, left arm first.
@@ -187,6 +264,8 @@ class DualArm:
     def tool_jacobians(self, q) -> jax.Array:
         """Per-arm tool Jacobians.
 
+        Single instance; batch with ``jax.vmap``.
+
         Args:
           q: (14,) joint angles, left arm first.
 
@@ -197,6 +276,8 @@ class DualArm:
 
     def end_effector_jacobian(self, q) -> jax.Array:
         """Block-diagonal ``J_e`` of Eq. (1).
+
+        Single instance; batch with ``jax.vmap``.
 
         Args:
           q: (14,) joint angles, left arm first.
@@ -209,6 +290,8 @@ class DualArm:
     def grasp_kinematics(self, q) -> GraspKinematics:
         """Tool kinematics, object frame, ``G_o``, ``J_o`` and ``J_c`` at once (Eq. 3-4).
 
+        Single instance; batch with ``jax.vmap``.
+
         Args:
           q: (14,) joint angles, left arm first.
         """
@@ -216,6 +299,8 @@ class DualArm:
 
     def object_pose(self, q) -> tuple[jax.Array, jax.Array]:
         """Object frame of the grasp (midpoint of the tool points, see ``grasp``).
+
+        Single instance; batch with ``jax.vmap``.
 
         Args:
           q: (14,) joint angles, left arm first.
@@ -227,15 +312,24 @@ class DualArm:
         return object_pose_from_tools(tools.rotation, tools.position)
 
     def grasp_matrix(self, q) -> jax.Array:
-        """(6, 12) bimanual grasp matrix ``G_o`` (Eq. 3) at ``q`` (14,)."""
+        """(6, 12) bimanual grasp matrix ``G_o`` (Eq. 3) at ``q`` (14,).
+
+        Single instance; batch with ``jax.vmap``.
+        """
         return self.grasp_kinematics(q).grasp
 
     def object_jacobian(self, q) -> jax.Array:
-        """(6, 14) object Jacobian ``J_o = (G_o^+)^T J_e`` (Eq. 4) at ``q`` (14,)."""
+        """(6, 14) object Jacobian ``J_o = (G_o^+)^T J_e`` (Eq. 4) at ``q`` (14,).
+
+        Single instance; batch with ``jax.vmap``.
+        """
         return self.grasp_kinematics(q).jac_o
 
     def contact_jacobian(self, q) -> jax.Array:
-        """(12, 14) contact Jacobian ``J_c = (I - G_o^+ G_o)^T J_e`` (Eq. 4) at ``q`` (14,)."""
+        """(12, 14) contact Jacobian ``J_c = (I - G_o^+ G_o)^T J_e`` (Eq. 4) at ``q`` (14,).
+
+        Single instance; batch with ``jax.vmap``.
+        """
         return self.grasp_kinematics(q).jac_c
 
 
@@ -245,6 +339,8 @@ jax.tree_util.register_dataclass(DualArm, data_fields=["arms"], meta_fields=[])
 @highest_precision
 def dual_tool_kinematics(robot: DualArm, q: jax.Array) -> ToolKinematics:
     """Both tools' poses and Jacobians (pure, unchecked; see ``DualArm.tool_kinematics``).
+
+    Single instance; batch with ``jax.vmap``.
 
     Args:
       robot: the dual arm.
@@ -257,6 +353,8 @@ def dual_tool_kinematics(robot: DualArm, q: jax.Array) -> ToolKinematics:
 @highest_precision
 def dual_grasp_kinematics(robot: DualArm, q: jax.Array) -> GraspKinematics:
     """Grasp kinematics (pure, unchecked; see ``DualArm.grasp_kinematics``).
+
+    Single instance; batch with ``jax.vmap``.
 
     Args:
       robot: the dual arm.
@@ -280,10 +378,8 @@ def _block_diag(jacs: jax.Array) -> jax.Array:
     return jnp.block([[jacs[0], zero], [zero, jacs[1]]])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _shipped_arm(model: str) -> Arm:
-    from jaxtoss.robot.arm import ARM_MODELS
-
     if model not in ARM_MODELS:
         raise ValueError(f"arm model: expected one of {sorted(ARM_MODELS)}, got {model!r}")
     return load_arm_mjcf(asset_path(f"{model}.xml"))

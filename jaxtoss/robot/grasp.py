@@ -56,6 +56,8 @@ GRASP_ROTATIONS = np.array(
 def skew(v: jax.Array) -> jax.Array:
     """Cross-product matrix: ``skew(v) @ w == cross(v, w)``.
 
+    Single instance; batch with ``jax.vmap``.
+
     Args:
       v: (3,) vector.
 
@@ -68,6 +70,8 @@ def skew(v: jax.Array) -> jax.Array:
 
 def grasp_matrix(p_contacts: jax.Array, p_object: jax.Array) -> jax.Array:
     """Bimanual grasp matrix G_o of Eq. (3).
+
+    Single instance; batch with ``jax.vmap``.
 
     Args:
       p_contacts: (2, 3) contact (tool) points, left first, world frame.
@@ -89,6 +93,8 @@ def grasp_matrix(p_contacts: jax.Array, p_object: jax.Array) -> jax.Array:
 def grasp_pinv(grasp: jax.Array) -> jax.Array:
     """Right pseudo-inverse ``G^+ = G^T (G G^T)^-1`` of a full-row-rank grasp matrix.
 
+    Single instance; batch with ``jax.vmap``.
+
     Args:
       grasp: (6, 12) grasp matrix.
 
@@ -101,6 +107,8 @@ def grasp_pinv(grasp: jax.Array) -> jax.Array:
 @highest_precision
 def grasp_jacobians(grasp: jax.Array, jac_e: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Object and contact-constraint Jacobians of Eq. (4).
+
+    Single instance; batch with ``jax.vmap``.
 
     Args:
       grasp: (6, 12) grasp matrix ``G_o``.
@@ -120,6 +128,8 @@ def object_pose_from_tools(r_tools: jax.Array, p_tools: jax.Array) -> tuple[jax.
     """Object frame of a bimanual grasp: at the midpoint of the tool points, oriented from the
     left tool through ``GRASP_ROTATIONS``.
 
+    Single instance; batch with ``jax.vmap``.
+
     Args:
       r_tools: (2, 3, 3) tool orientations, left first.
       p_tools: (2, 3) tool positions.
@@ -136,6 +146,8 @@ def box_grasp_poses(
     r_object: jax.Array, p_object: jax.Array, size: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
     """Tool poses that hold a box on its two y faces (left pad on +y).
+
+    Single instance; batch with ``jax.vmap``.
 
     Args:
       r_object: (3, 3) box orientation, world frame.

@@ -359,7 +359,8 @@ def _check_serial_mjcf(m, name, parent_body, body, joint_label):
 
 def _assemble(name, model, *, rel, flange, tool_length, q_range, dq_max, ddq_max, effort, base):
     if model not in ARM_MODELS:
-        raise ValueError(f"{name}: unknown arm model {model!r}; expected one of {sorted(ARM_MODELS)}")
+        raise ValueError(f"{name}: unknown arm model {model!r}; expected one of "
+                         f"{sorted(ARM_MODELS)}")
     ddq = ARM_MODELS[model]["ddq_max"] if ddq_max is None else ddq_max
     return Arm(
         model=model,

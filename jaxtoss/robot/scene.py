@@ -15,6 +15,7 @@ import numpy as np
 
 from jaxtoss.resources import asset_path
 from jaxtoss.robot.arm import ARM_MODELS
+from jaxtoss.robot.dual_arm import DEFAULT_LEFT, DEFAULT_RIGHT
 
 __all__ = ["BOX_REST", "load_scene", "scene_xml"]
 
@@ -24,8 +25,8 @@ BOX_REST = (0.42, 0.0, 0.10)
 
 
 def scene_xml(
-    left: str = "iiwa7",
-    right: str = "iiwa14",
+    left: str = DEFAULT_LEFT,
+    right: str = DEFAULT_RIGHT,
     *,
     base_positions=None,
     box_size=None,
@@ -77,7 +78,7 @@ def scene_xml(
     return ET.tostring(root, encoding="unicode")
 
 
-def load_scene(left: str = "iiwa7", right: str = "iiwa14", **kwargs):
+def load_scene(left: str = DEFAULT_LEFT, right: str = DEFAULT_RIGHT, **kwargs):
     """Compile the scene of ``scene_xml(left, right, **kwargs)`` into a ``mujoco.MjModel``."""
     import mujoco
 
