@@ -82,7 +82,13 @@ def test_jit_and_vmap_over_targets_agree_with_plan_toss():
         one = P.plan_toss(targets[i], velocities[i])
         assert int(one.status) == int(batched.status[i]) == P.PlanStatus.OK
         np.testing.assert_allclose(one.intercept.time, batched.intercept.time[i], atol=1e-4)
-        np.testing.assert_allclose(one.release.position, batched.release.position[i], atol=2e-3)
+        # The same intercept, so the same landing point; the SQP's iterates differ in the
+        # last float32 bits under vmap (both sides of each branch are computed), so the two
+        # release states may be different feasible ones: each lands on the target (checked
+        # by the exact model inside ``feasible``), and they lie close (< 1 cm, measured 4 mm).
+        np.testing.assert_allclose(one.landing_position, batched.landing_position[i], atol=1e-4)
+        assert bool(one.release.feasible) and bool(batched.release.feasible[i])
+        np.testing.assert_allclose(one.release.position, batched.release.position[i], atol=1e-2)
 
 
 def test_new_targets_do_not_recompile():

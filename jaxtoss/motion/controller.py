@@ -127,7 +127,9 @@ class ControllerConfig:
         at standby (rad): -pi/4 is the authors' quaternions, (0.3827, -0.9239, 0, 0) left and
         (0.3827, 0.9239, 0, 0) right (pads facing down, tilted 45 degrees), reachable by
         continuation from the grasp configuration the release solver starts from.
-      start_margin: start this much earlier than the predicted robot time (s).
+      start_margin: start this much earlier than the predicted robot time, and aim (beta) to
+        be at the stroke's start this much before it must start (s): the slack of the
+        transport's final convergence.
       give_up_time: time of a receding target (alpha below ``give_up_alpha``) after which the
         robot retreats for good (s).
       give_up_alpha: alpha counted as receding.
@@ -148,7 +150,7 @@ class ControllerConfig:
     standby_left: tuple[float, float, float] = (0.35, 0.20, 0.80)
     standby_right: tuple[float, float, float] = (0.35, -0.20, 0.80)
     standby_tilt: float = -math.pi / 4
-    start_margin: float = 0.1
+    start_margin: float = 0.25
     give_up_time: float = 3.0
     give_up_alpha: float = 0.05
     transport_gain: float = 4.0
@@ -461,7 +463,8 @@ def controller_step(state: ControllerState, q, dq, estimate: TargetEstimate, pla
 
     # ---- the desired motion of each phase (all computed, one selected) ---------------------
     mod = A.velocity_modulation(
-        state.beta, speed_t, jnp.ones((), dtype), jnp.maximum(robot_time - t_stroke, 0.0),
+        state.beta, speed_t, jnp.ones((), dtype),
+        jnp.maximum(robot_time - t_stroke, 0.0) + cfg.start_margin,
         to_go, mp.flight_time + t_stroke, jnp.linalg.norm(reach.linear, axis=-1), cfg.adapt,
         released=state.released, freeze=(not cfg.adaptation) | (new_phase >= P.TOSS))
     beta = jnp.where(cfg.adaptation & (new_phase >= P.REACH) & (new_phase <= P.TRANSPORT),
@@ -504,9 +507,17 @@ def controller_step(state: ControllerState, q, dq, estimate: TargetEstimate, pla
     jac_rel = relative_jacobian(tools, setup.box_width)
     rigid_prev = state.dq_prev - jnp.linalg.pinv(jac_rel) @ (jac_rel @ state.dq_prev)
     dq_prev = jnp.where(grab_done, rigid_prev, state.dq_prev)
-    ik = ik_step(robot, tools, q_safe, dq_prev, t_des, q_ref, held, setup.box_width,
-                 dq_ref=dq_ff, cfg=cfg.ik)
     idle = (P_ == P.STANDBY) | (P_ == P.DONE)
+
+    def solve(_):
+        return ik_step(robot, tools, q_safe, dq_prev, t_des, q_ref, held, setup.box_width,
+                       dq_ref=dq_ff, cfg=cfg.ik)
+
+    def rest(_):  # idle: no motion to realise (one branch only, outside vmap)
+        return jax.tree.map(jnp.zeros_like, jax.eval_shape(solve, None))._replace(
+            ok=jnp.ones((), bool))
+
+    ik = jax.lax.cond(idle | ~valid_q, rest, solve, None)
     cmd = jnp.where(idle | ~valid_q, 0.0, ik.dq)
     # Retreat: before the grasp, standby at once; the box held: to the pallet, then let go.
     placed = back & held & (jnp.linalg.norm(x_box - setup.box_position) < cfg.arrive_tol)

@@ -120,6 +120,9 @@ class PlannerConfig:
         could make it in the pass before.
       land_on_surface: aim the box's centre half its height above the target point (the box
         rests on the tray); False aims the centre at the target point itself.
+      min_apex_clearance: the box's highest point (drag-free estimate) at least this above
+        the landing plane (m): a toss whose apex just grazes the plane misses it under a
+        millimetre of release error (the box then comes down at >= 0.6 m/s for 0.02 m).
     """
 
     release: ReleaseConfig = ReleaseConfig()
@@ -132,6 +135,7 @@ class PlannerConfig:
     candidate_spacing: float = 0.25
     max_passes: int = 2
     land_on_surface: bool = True
+    min_apex_clearance: float = 0.02
 
     def __post_init__(self):
         if self.backend not in ("jax", "clarabel"):
@@ -141,6 +145,9 @@ class PlannerConfig:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)!r}")
         if not self.candidate_spacing >= 0:
             raise ValueError(f"candidate_spacing: expected >= 0, got {self.candidate_spacing!r}")
+        if not self.min_apex_clearance >= 0:
+            raise ValueError(f"min_apex_clearance: expected >= 0, got "
+                             f"{self.min_apex_clearance!r}")
 
 
 class PlanCandidates(NamedTuple):
@@ -351,7 +358,10 @@ def plan_kernel(robot: DualArm, tmap, workspace, target_position, target_velocit
             cand = at_time(icpt, t, like)
             res = jax.lax.cond(have[i], evaluate, lambda ic_: best._replace(intercept=ic_),
                                cand)
-            feasible = have[i] & res.release.feasible
+            vz = jnp.maximum(res.release.velocity[2], 0.0)
+            apex = res.release.position[2] + vz * vz / (2.0 * projectile.GRAVITY)
+            clear = apex - res.landing[2] >= cfg.min_apex_clearance
+            feasible = have[i] & res.release.feasible & clear
             in_time = (res.go.status == InterceptStatus.OK) | (
                 res.go.status == InterceptStatus.TARGET_STATIONARY)
             usable = feasible & in_time & res.motion.reached

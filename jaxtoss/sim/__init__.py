@@ -5,10 +5,14 @@ start, the belt's speed profile (constant, the paper's sinusoid, pull-back, jump
 the motion capture; ``sample_episode`` draws an episode's randomness from a JAX key,
 ``tray_state`` is the tray's exact motion, ``measure`` a noisy frame), ``episodes``
 (``Episodes``, the outcome of simulated episodes for every backend, ``EpisodeStatus`` codes
-601-699, ``in_tray``, ``summarize`` for the statistics of Sec. 7). Imports only earlier stages.
+601-699, ``in_tray``, ``summarize`` for the statistics of Sec. 7), ``kinematic`` (one
+closed-loop episode of the controller in kinematic simulation) and ``simulation``
+(``simulate``, the batched front over backends). Imports only earlier stages.
 """
 
-from jaxtoss.sim import episodes, scenario  # independent of each other
+from jaxtoss.sim import episodes, scenario  # noqa: I001 (independent of each other)
+from jaxtoss.sim import kinematic
+from jaxtoss.sim import simulation
 from jaxtoss.sim.episodes import (
     STATUS_PRECEDENCE,
     Episodes,
@@ -34,14 +38,19 @@ from jaxtoss.sim.scenario import (
     tray_plane_coordinates,
     tray_state,
 )
+from jaxtoss.sim.kinematic import KinematicConfig, Models
+from jaxtoss.sim.simulation import BACKENDS, prepare_models, simulate
 
 __all__ = [
+    "BACKENDS",
     "BELT_KINDS",
     "STATUS_PRECEDENCE",
     "BeltProfile",
     "EpisodeParams",
     "EpisodeStatus",
     "Episodes",
+    "KinematicConfig",
+    "Models",
     "ReleaseAccuracy",
     "Scenario",
     "Trace",
@@ -49,11 +58,15 @@ __all__ = [
     "concatenate_episodes",
     "episodes",
     "in_tray",
+    "kinematic",
     "measure",
+    "prepare_models",
     "release_accuracy",
     "sample_episode",
     "sample_episodes",
     "scenario",
+    "simulate",
+    "simulation",
     "summarize",
     "t_interval",
     "tray_plane_coordinates",

@@ -53,19 +53,26 @@ class KinematicConfig:
       controller: ``ControllerConfig``.
       planner: ``PlannerConfig`` of the re-plans.
       estimator: ``EstimatorConfig``.
-      replan_period: ticks between two re-plans (20: 10 Hz at 200 Hz).
-      settle_time: time the episode runs on after the landing and the return to standby (s).
+      replan_period: ticks between two re-plans (20: 10 Hz at 200 Hz, the paper's rate).
+      replan_lookahead: re-plan every period only while the robot is due to start within
+        this time, or has no usable plan (s)...
+      slow_replan_every: ... otherwise every this many periods (the target is far: the plan
+        cannot change the robot's motion yet; 10: 1 Hz).
     """
 
     controller: C.ControllerConfig = C.ControllerConfig()
     planner: P.PlannerConfig = P.PlannerConfig()
     estimator: E.EstimatorConfig = E.EstimatorConfig()
     replan_period: int = 20
-    settle_time: float = 0.0
+    replan_lookahead: float = 0.5
+    slow_replan_every: int = 10
 
     def __post_init__(self):
-        if int(self.replan_period) < 1:
-            raise ValueError(f"replan_period: expected >= 1, got {self.replan_period!r}")
+        for name in ("replan_period", "slow_replan_every"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)!r}")
+        if not self.replan_lookahead >= 0:
+            raise ValueError(f"replan_lookahead: expected >= 0, got {self.replan_lookahead!r}")
 
 
 class Models(NamedTuple):
@@ -91,6 +98,7 @@ class _Record(NamedTuple):
     started: jax.Array  # time the robot left standby (inf: never)
     back: jax.Array  # time it was back at standby after leaving (inf: never)
     ever_planned: jax.Array
+    plan_time: jax.Array  # when the plan in force was made (s)
 
 
 class _Carry(NamedTuple):
@@ -161,7 +169,7 @@ def episode(scenario: S.Scenario, models: Models, key, cfg: KinematicConfig, tra
     ctrl0 = C.init_controller(blank_mplan, q_init)
     est0 = E.init(cfg.estimator, dtype=dtype)
     rec0 = _Record(jnp.zeros((), bool), inf, zero3, zero3, zero3, zero3, inf, inf,
-                   jnp.zeros((), bool))
+                   jnp.zeros((), bool), jnp.zeros((), dtype))
     carry0 = _Carry(jnp.int32(0), q_init, ctrl0, est0, blank_plan, blank_mplan, rec0, k_meas)
 
     def tick(c: _Carry, _):
@@ -173,8 +181,8 @@ def episode(scenario: S.Scenario, models: Models, key, cfg: KinematicConfig, tra
         new_frame = (f_now > f_before) | (c.tick == 0)
         key, k = jax.random.split(c.key)
         z = S.measure(scenario, params, t_frame, k)
-        est = jax.tree.map(lambda a, b: jnp.where(new_frame, a, b),
-                           E.update(c.est, z, t_frame, cfg.estimator), c.est)
+        est = jax.lax.cond(new_frame, lambda e: E.update(e, z, t_frame, cfg.estimator),
+                           lambda e: e, c.est)
         estimate = E.estimate(est, t, cfg.estimator)
         state, cmd = C.controller_step(c.ctrl, c.q, jnp.zeros_like(c.q), estimate, c.mplan, t,
                                        robot, setup, ccfg)
@@ -193,7 +201,7 @@ def episode(scenario: S.Scenario, models: Models, key, cfg: KinematicConfig, tra
             planned_velocity=jnp.where(rel, state.plan.release_velocity, r.planned_velocity),
             started=jnp.where(left & jnp.isinf(r.started), t, r.started),
             back=jnp.where(home, t, r.back),
-            ever_planned=r.ever_planned)
+            ever_planned=r.ever_planned, plan_time=r.plan_time)
         out = None
         if trace:
             out = _Trace(t, c.q, cmd.dq, gk.object_position, tray_at(t), estimate.position,
@@ -205,7 +213,12 @@ def episode(scenario: S.Scenario, models: Models, key, cfg: KinematicConfig, tra
         t = c.tick.astype(dtype) * dt
         estimate = E.estimate(c.est, t, cfg.estimator)
         waiting = c.ctrl.phase == C.Phase.STANDBY
-        usable = waiting & (estimate.status == E.EstimatorStatus.OK)
+        # 10 Hz near the start (or without a usable plan), slower while the start is far.
+        index = c.tick // cfg.replan_period
+        soon = (~c.mplan.ok) | (c.record.plan_time + c.plan.start_time - t
+                                < cfg.replan_lookahead)
+        due = soon | (index % cfg.slow_replan_every == 0)
+        usable = waiting & (estimate.status == E.EstimatorStatus.OK) & due
         # Warm start from the last plan's release configuration while it holds the box.
         warm = (c.plan.release.status != ReleaseStatus.BAD_START) & jnp.all(
             jnp.isfinite(c.plan.release.q)) & c.record.ever_planned
@@ -216,11 +229,25 @@ def episode(scenario: S.Scenario, models: Models, key, cfg: KinematicConfig, tra
             return new, C.motion_plan(robot, new, setup, ccfg)
 
         plan, mplan = jax.lax.cond(usable, replan, lambda _: (c.plan, c.mplan), None)
-        record = c.record._replace(ever_planned=c.record.ever_planned | usable)
+        record = c.record._replace(ever_planned=c.record.ever_planned | usable,
+                                   plan_time=jnp.where(usable, t, c.record.plan_time))
         c = c._replace(plan=plan, mplan=mplan, record=record)
         return jax.lax.scan(tick, c, None, length=period)
 
-    c, traces = jax.lax.scan(one_period, carry0, None, length=n_periods)
+    if trace:
+        c, traces = jax.lax.scan(one_period, carry0, None, length=n_periods)
+    else:
+        # Without a trace the episode ends once the robot is done (DONE is final): a loop
+        # over the 10 Hz periods that stops there (outside vmap, the rest is not computed).
+        def more(cp):
+            c, i = cp
+            return (i < n_periods) & (c.ctrl.phase != C.Phase.DONE)
+
+        def period_body(cp):
+            c, i = cp
+            return one_period(c, None)[0], i + 1
+
+        c, _ = jax.lax.while_loop(more, period_body, (carry0, jnp.int32(0)))
     r = c.record
     # The flight, once: from the actual release to the landing plane.
     land = projectile.landing(r.release_position, r.release_velocity, models.eta,
