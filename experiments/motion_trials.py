@@ -41,7 +41,7 @@ def row(name, speed, adaptation, s, seconds) -> str:
     w = " | ".join(f"{within[r]['fraction']:.2f}" for r in within)
     statuses = ", ".join(f"{k} {v}" for k, v in s["status_counts"].items() if v)
     mean = f"{le['mean'] * 100:.2f}" if le.get("n") else "-"
-    p90 = acc["position_error"]["p90"] if acc["n"] else None
+    p90 = acc["position_error"]["p90"] if acc and acc["n"] else None
     pos = p90 * 1000 if p90 is not None else float("nan")
     return (f"| {name} | {speed:.2f} | {'yes' if adaptation else 'no'} | {s['count']} | "
             f"{mean} | "
@@ -59,6 +59,7 @@ def main(cfg: DictConfig) -> None:
     print(header)
     print("|" + "---|" * (header.count("|") - 1))
     results = []
+    path = out / str(cfg.results)
     models = None
     for name in cfg.run:
         trial = cfg.trials[name]
@@ -78,8 +79,7 @@ def main(cfg: DictConfig) -> None:
                 results.append({"trial": name, "speed": float(speed),
                                 "adaptation": bool(adaptation), "seconds": seconds,
                                 "summary": s})
-    path = out / str(cfg.results)
-    path.write_text(json.dumps(results, indent=1, default=float))
+                path.write_text(json.dumps(results, indent=1, default=float))  # as it goes
     print(f"wrote {path}")
 
 

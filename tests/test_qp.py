@@ -378,14 +378,16 @@ def test_iteration_budget_reported(x64, backend):
 
 
 def test_injected_clarabel_status_reaches_solution(x64, monkeypatch):
+    from jaxtoss.planning import qp_clarabel  # where the Clarabel backend looks it up
+
     qp = random_qp(np.random.default_rng(4))
-    real = Q._clarabel_one
+    real = qp_clarabel._clarabel_one
 
     def fake(*args):
         out, _, its = real(*args)
         return out, int(Q.QPStatus.INSUFFICIENT_PROGRESS), its
 
-    monkeypatch.setattr(Q, "_clarabel_one", fake)
+    monkeypatch.setattr(qp_clarabel, "_clarabel_one", fake)
     sol = Q.solve(qp, backend="clarabel", settings=Q.QPSettings(clarabel_max_iterations=77))
     assert int(sol.status) == Q.QPStatus.INSUFFICIENT_PROGRESS and not bool(sol.converged)
 

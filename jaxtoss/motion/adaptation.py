@@ -81,7 +81,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxtoss.motion.ds import slerp
+from jaxtoss.motion.rotations import slerp
 
 __all__ = [
     "AdaptationConfig",

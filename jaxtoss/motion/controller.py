@@ -133,6 +133,11 @@ class ControllerConfig:
       give_up_time: time of a receding target (alpha below ``give_up_alpha``) after which the
         robot retreats for good (s).
       give_up_alpha: alpha counted as receding.
+      replan_alpha: holding the box before the stroke with alpha below this, the committed
+        plan is lost: a new OK plan replaces it (``MotionPlan`` passed in).
+      late_tol: a stroke that would start more than this after it is due is not started (it
+        would land that much times the tray's speed behind, 3 cm at 0.3 m/s): the plan is
+        lost (s).
       transport_gain: gain of the transport DS (1/s; the stiffness of the authors' toss DS).
       transport_speed: speed limit of the transport (m/s; the authors' end-effector limit).
       transport_orientation_gain: orientation gain of the transport (1/s).
@@ -153,6 +158,8 @@ class ControllerConfig:
     start_margin: float = 0.25
     give_up_time: float = 3.0
     give_up_alpha: float = 0.05
+    replan_alpha: float = 0.5
+    late_tol: float = 0.1
     transport_gain: float = 4.0
     transport_speed: float = 1.15
     transport_orientation_gain: float = 2.0
@@ -238,6 +245,8 @@ class ControllerState(NamedTuple):
       stroke_index: () int32 tick of the stroke.
       receding: () time the target has been receding (s).
       release_time: () time of the release (s; inf before).
+      late: () bool, holding the box at the stroke's start after the stroke should have
+        begun (by more than ``late_tol``): the committed plan is lost.
     """
 
     phase: jax.Array
@@ -251,6 +260,7 @@ class ControllerState(NamedTuple):
     stroke_index: jax.Array
     receding: jax.Array
     release_time: jax.Array
+    late: jax.Array
 
 
 class Command(NamedTuple):
@@ -348,7 +358,7 @@ def init_controller(plan: MotionPlan, q) -> ControllerState:
     return ControllerState(jnp.int32(Phase.STANDBY), jnp.int32(ControllerStatus.OK),
                            jnp.zeros((), bool), jnp.zeros((), bool), jnp.zeros_like(q),
                            A.init_beta(dtype), jnp.ones((), dtype), plan, jnp.int32(0), zero,
-                           jnp.asarray(jnp.inf, dtype))
+                           jnp.asarray(jnp.inf, dtype), jnp.zeros((), bool))
 
 
 # --------------------------------------------------------------------------------------------
@@ -404,8 +414,11 @@ def controller_step(state: ControllerState, q, dq, estimate: TargetEstimate, pla
     pads, rots = tools.position, tools.rotation
     phase = state.phase
     standby = phase == P.STANDBY
-    # The plan: the latest one while in standby, the committed one once moving.
-    mp = jax.tree.map(lambda a, b: jnp.where(standby, a, b), plan, state.plan)
+    # The plan: the latest one while in standby, the committed one once moving; with the box
+    # held before the stroke, a target no longer approaching the committed intercept (it was
+    # pulled back, or passed it) lets a new OK plan replace it (the episode re-plans then).
+    lost = (phase == P.TRANSPORT) & ((state.alpha < cfg.replan_alpha) | state.late) & plan.ok
+    mp = jax.tree.map(lambda a, b: jnp.where(standby | lost, a, b), plan, state.plan)
     est_ok = (estimate.status == EstimatorStatus.OK) & jnp.all(jnp.isfinite(estimate.position))
     x_t = jnp.where(est_ok, estimate.position, 0.0)
     v_t = jnp.where(est_ok, estimate.velocity, 0.0)
@@ -440,12 +453,19 @@ def controller_step(state: ControllerState, q, dq, estimate: TargetEstimate, pla
     q0 = stroke.q[0]
     arrived = ((jnp.linalg.norm(x_box - stroke.start_position) < cfg.arrive_tol)
                & (jnp.max(jnp.abs(q_safe - q0)) < cfg.arrive_joint_tol))
-    toss_now = (phase == P.TRANSPORT) & arrived & (alpha > 0.5) & (due <= t_stroke + 0.5 * cfg.dt)
+    on_time = due >= t_stroke - cfg.late_tol  # a late stroke would miss: re-plan instead
+    toss_now = ((phase == P.TRANSPORT) & arrived & (alpha > 0.5) & on_time
+                & (due <= t_stroke + 0.5 * cfg.dt))
+    late = (phase == P.TRANSPORT) & ~on_time
     k = jnp.where(phase == P.TOSS, state.stroke_index + 1, 0)
     last = stroke.length - 1
     releasing = ((phase == P.TOSS) & (k >= last)) | (toss_now & (last <= 0))
-    retract_done = (phase == P.RETRACT) & (jnp.max(jnp.linalg.norm(pads - setup.standby_pads,
-                                                                      axis=-1)) < cfg.done_tol)
+    # Done at standby, and slow enough that the zero command of DONE is within one tick's
+    # acceleration limit (no jump to rest).
+    a_max = jnp.concatenate([jnp.asarray(a.ddq_max, dtype) for a in robot.arms])
+    stoppable = jnp.all(jnp.abs(state.dq_prev) <= a_max * cfg.dt)
+    retract_done = (phase == P.RETRACT) & stoppable & (
+        jnp.max(jnp.linalg.norm(pads - setup.standby_pads, axis=-1)) < cfg.done_tol)
     new_phase = phase
     new_phase = jnp.where(go, P.REACH, new_phase)
     new_phase = jnp.where(in_reach & (reach.closing > 0.5), P.GRAB, new_phase)
@@ -526,11 +546,13 @@ def controller_step(state: ControllerState, q, dq, estimate: TargetEstimate, pla
     status = jnp.where(standby & ~mp.ok, ControllerStatus.NO_PLAN,
                        jnp.where(standby & (status == ControllerStatus.NO_PLAN) & mp.ok,
                                  ControllerStatus.OK, status))
-    status = jnp.where(standby & ~est_ok & (estimate.status == EstimatorStatus.STALE),
-                       ControllerStatus.TARGET_LOST,
+    lost_target = ~est_ok & (estimate.status != EstimatorStatus.WARMING_UP)
+    status = jnp.where(standby & lost_target, ControllerStatus.TARGET_LOST,
                        jnp.where(standby & (status == ControllerStatus.TARGET_LOST) & est_ok,
                                  ControllerStatus.OK, status))
-    status = jnp.where(~valid_q, ControllerStatus.INVALID_STATE, status)
+    status = jnp.where(~valid_q, ControllerStatus.INVALID_STATE,
+                       jnp.where(status == ControllerStatus.INVALID_STATE, ControllerStatus.OK,
+                                 status))
     status = jnp.where(valid_q & ~idle & ~ik.ok, ControllerStatus.IK_FAILED,
                        jnp.where(status == ControllerStatus.IK_FAILED, ControllerStatus.OK,
                                  status))
@@ -541,7 +563,7 @@ def controller_step(state: ControllerState, q, dq, estimate: TargetEstimate, pla
         phase=new_phase.astype(jnp.int32), status=status.astype(jnp.int32), grasped=grasped,
         released=state.released | release, dq_prev=cmd, beta=mod.state, alpha=alpha,
         plan=mp, stroke_index=k.astype(jnp.int32), receding=receding,
-        release_time=jnp.where(release, time, state.release_time))
+        release_time=jnp.where(release, time, state.release_time), late=late)
     return new_state, Command(cmd, release, held & ~placed, new_phase.astype(jnp.int32),
                               status.astype(jnp.int32), beta, alpha, due)
 

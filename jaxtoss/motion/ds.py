@@ -20,6 +20,12 @@ attractor, so the field stays continuous and converges exponentially there). Ang
 velocities come from the first-order orientation DS ``w = k log(R* R^T)`` (world-frame
 axis-angle, ``orientation_ds``), saturated at ``w_max``.
 
+This module is the coordinated DS (absolute/relative coordinates, ``linear_ds``,
+``coordinated_ds``, ``reach_ds``, ``retract_ds``); it re-exports, so that ``ds.<name>`` keeps
+working, the gains ``DSConfig`` (``jaxtoss.motion.ds_config``), the SO(3) helpers and the
+orientation DS (``jaxtoss.motion.rotations``), ``saturate`` (``jaxtoss.motion._vector``) and
+the toss DS (``jaxtoss.motion.toss_ds``).
+
 Phases, each a pure function of the current state (no memory):
 
 * ``reach_ds`` (reach to grasp, [4]): the absolute motion goes to the box centre, the relative
@@ -34,21 +40,15 @@ Phases, each a pure function of the current state (no memory):
   ``alpha``: all attractors are blended with the standby ones,
   ``x* = alpha x_d + (1 - alpha) x_stb`` (the formula of ``adaptation.blend_attractor``; the
   rotations by slerp), so alpha -> 0 retracts the pads to standby and opens them.
-* ``toss_ds`` (the toss, ``ThrowingDS``): a modulated DS on the *object* position that passes
-  through the release position ``x_r`` with the release velocity ``v_r``, not one that stops
-  there. See its docstring for the field; in short, with ``e = v_r / |v_r|``, ``s`` the signed
-  distance along the release line and ``n`` the offset from it, near the line (a tube of radius
-  ``tube_radius``) the flow is ``a(s) e - (|v_r| / L) n``: it moves along the line at
-  ``|v_r|`` while the offset decays as ``exp(-travel / L)`` (``L = lookahead``); far from it a
-  linear DS goes to the approach point ``x_B = x_r - 0.4 rho e`` behind the release point.
-  ``a(s)`` is a saturated linear DS along the line towards the stop point
-  ``x_E = x_r + 0.2 rho e``, saturated exactly until just past the release point, so the
-  motion decays to a stop at ``x_E`` after the release (``stop_activation`` tells when to
-  retract).
+* ``toss_ds`` (the toss, ``ThrowingDS``; module ``jaxtoss.motion.toss_ds``): a modulated DS
+  on the *object* position that passes through the release position ``x_r`` with the release
+  velocity ``v_r``, not one that stops there; it decays to a stop at ``x_E`` beyond the
+  release point (``stop_activation`` tells when to retract).
 * ``retract_ds`` (release and retract, go home): coordinated linear DS of both pads to their
   standby poses (``coordinated_ds`` with no modulation).
-* ``rigid_pad_twists``: the pads' twists of a rigidly held object (``v_i = v_o + w_o x r_i``),
-  which turn the toss DS's object twist into pad commands that satisfy ``J_c dq = 0``.
+* ``rigid_pad_twists`` (``jaxtoss.motion.toss_ds``): the pads' twists of a rigidly held
+  object (``v_i = v_o + w_o x r_i``), which turn the toss DS's object twist into pad commands
+  that satisfy ``J_c dq = 0``.
 
 ``f_g`` (the grasping force mapped into velocity) is zero here: the kinematic backend holds the
 box rigidly (the controller's QP imposes ``J_c dq = 0``); the physics backend may add a squeeze.
@@ -69,13 +69,31 @@ References:
 
 from __future__ import annotations
 
-import dataclasses
-import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from jaxtoss.motion._vector import (
+    _clean,
+    _dtype,
+    _finite,
+    _norm,
+    _sigmoid,
+    _unit,
+    saturate,
+)
+from jaxtoss.motion.ds_config import DSConfig, _sync_gain
+from jaxtoss.motion.rotations import (
+    matrix_to_quat,
+    matrix_to_rotvec,
+    orientation_ds,
+    quat_to_matrix,
+    rotation_error,
+    rotvec_to_matrix,
+    slerp,
+)
+from jaxtoss.motion.toss_ds import TossMotion, rigid_pad_twists, toss_ds
 from jaxtoss.robot.grasp import GRASP_ROTATIONS
 
 __all__ = [
@@ -104,109 +122,6 @@ __all__ = [
     "slerp",
     "toss_ds",
 ]
-
-
-@dataclasses.dataclass(frozen=True)
-class DSConfig:
-    """Gains and limits of the task-space DS (hashable: static under jit); the one source of
-    defaults (``reference/motion.md``: the authors' ``parameters.yaml`` and ``ThrowingDS``).
-
-    Attributes:
-      abs_position_gain: absolute (mid-point) position gain (1/s).
-      abs_orientation_gain: absolute orientation gain (1/s).
-      rel_position_gain: relative (right minus left) position gain (1/s).
-      rel_orientation_gain: relative orientation gain (1/s).
-      v_max: end-effector linear speed saturation (m/s).
-      w_max: end-effector angular speed saturation (rad/s).
-      orientation_sync: the orientation gains are at least ``orientation_sync * speed /
-        distance-to-go`` (capped at ``orientation_gain_max``), so the orientation error shrinks
-        at least as fast as the position error (as ``distance ** orientation_sync``) and the
-        pads arrive aligned (the authors couple the orientation to the position the same way,
-        by slerp on the position error); 0 switches it off.
-      orientation_gain_max: cap of that synchronised gain (1/s); below 1 / (5 ms) so one
-        explicit 200 Hz step never overshoots.
-      reach_speed: desired reaching speed, the upper speed bound of the reach (m/s).
-      contact_speed: desired impact speed of each pad on its face (m/s).
-      approach_distance: the pre-grasp points lie this far outside the faces (m).
-      align_tol: lateral misalignment of a pad with its grasp point (across the face normal)
-        at which the relative motion switches from pre-grasp to grasp, the centre of a tanh
-        switch (m).
-      align_slope: slope of that switch (1/m).
-      contact_tol: pads within this distance of their grasp points are in contact; within it
-        the reach's speed floor fades linearly to zero (m).
-      toss_gain: first-order stiffness of the toss DS far from the release line (1/s; the
-        authors' settling time of 1 s gives sqrt(16) = 4).
-      toss_orientation_gain: orientation gain of the toss (1/s).
-      toss_min_speed: lower bound of the speed along the release line (m/s); only a degenerate
-        (zero) release velocity reaches it.
-      rho: radius of the modulation region around the release point (m).
-      toss_backoff: approach point ``x_B`` behind the release point (units of rho).
-      toss_stop: stop point ``x_E`` beyond the release point (units of rho).
-      toss_hold: distance past the release point still travelled at the full release speed
-        (units of rho; 6 mm, one 5 ms tick at 1.2 m/s), so a release triggered on the tick
-        after the crossing still gets the planned speed.
-      tube_radius: radius of the tube around the release line where the flow follows the line
-        (m; the authors' normal range).
-      tube_slope: slope of the tube's tanh switch (1/m).
-      lookahead: convergence length onto the release line (m): in the tube the offset decays
-        as ``exp(-travel / lookahead)``.
-      pass_radius: beyond the release point only states this close to the line (those that
-        passed through it) keep following the line; others go back to ``x_B`` (m).
-      pass_slope: slope of that switch (1/m); steep enough that the line flow is untouched on
-        the line (tanh(10) = 1 - 4e-9).
-      ahead_slope: slope of the tanh switch at the release plane (1/m; the authors' proximity
-        slope).
-      stop_range: ``stop_activation`` is 1/2 at this distance from ``x_E`` (m; the authors'
-        tangential range).
-      stop_slope: slope of ``stop_activation`` (1/m).
-    """
-
-    abs_position_gain: float = 1.5
-    abs_orientation_gain: float = 1.0
-    rel_position_gain: float = 2.0
-    rel_orientation_gain: float = 1.0
-    v_max: float = 1.15
-    w_max: float = 4.0
-    orientation_sync: float = 3.0
-    orientation_gain_max: float = 50.0
-    reach_speed: float = 0.85
-    contact_speed: float = 0.45
-    approach_distance: float = 0.05
-    align_tol: float = 0.02
-    align_slope: float = 200.0
-    contact_tol: float = 0.005
-    toss_gain: float = 4.0
-    toss_orientation_gain: float = 4.0
-    toss_min_speed: float = 0.05
-    rho: float = 0.12
-    toss_backoff: float = 0.4
-    toss_stop: float = 0.2
-    toss_hold: float = 0.05
-    tube_radius: float = 0.05
-    tube_slope: float = 300.0
-    lookahead: float = 0.04
-    pass_radius: float = 0.01
-    pass_slope: float = 1000.0
-    ahead_slope: float = 300.0
-    stop_range: float = 0.02
-    stop_slope: float = 150.0
-
-    def __post_init__(self):
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"DSConfig.{f.name}: expected a finite number, got {value!r}")
-            if f.name == "orientation_sync":
-                if value < 0:
-                    raise ValueError(f"DSConfig.{f.name}: must be >= 0, got {value}")
-            elif value <= 0:
-                raise ValueError(f"DSConfig.{f.name}: must be > 0, got {value}")
-        if self.contact_speed > self.reach_speed:
-            raise ValueError("DSConfig.contact_speed: must not exceed reach_speed")
-        if self.toss_hold >= self.toss_stop:
-            raise ValueError("DSConfig.toss_hold: must be smaller than toss_stop")
-        if self.pass_radius >= self.tube_radius:
-            raise ValueError("DSConfig.pass_radius: must be smaller than tube_radius")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -271,261 +186,6 @@ class ReachMotion(NamedTuple):
     rel_target: jax.Array
     grasp: GraspPoints
     valid: jax.Array
-
-
-class TossMotion(NamedTuple):
-    """Desired twist of the object during the toss (``toss_ds``).
-
-    Attributes:
-      linear: (3,) linear velocity of the object (m/s).
-      angular: (3,) angular velocity of the object, world frame (rad/s).
-      along: () signed distance along the release line from the release point (m); < 0
-        before it.
-      offset: () distance from the release line (m).
-      distance: () distance to the release position (m).
-      activation: () in [0, 1], weight of the line-following flow (1 in the tube).
-      stop_activation: () in [0, 1], 1 at the stop point ``x_E`` (time to retract).
-      passed: () bool, ``along >= 0``.
-      valid: () bool, False for non-finite input (then the velocities are zero).
-    """
-
-    linear: jax.Array
-    angular: jax.Array
-    along: jax.Array
-    offset: jax.Array
-    distance: jax.Array
-    activation: jax.Array
-    stop_activation: jax.Array
-    passed: jax.Array
-    valid: jax.Array
-
-
-# ----------------------------------------------------------------------------------------------
-# Small helpers
-# ----------------------------------------------------------------------------------------------
-
-_TINY = 1e-30  # squared norms below it count as zero (representable in float32)
-
-
-def _dtype(*xs):
-    return jnp.result_type(*[jnp.asarray(x) for x in xs], jnp.float32)
-
-
-def _norm(v, axis=-1):
-    """Euclidean norm with a zero-safe gradient."""
-    sq = jnp.sum(v * v, axis=axis)
-    safe = jnp.where(sq > _TINY, sq, 1.0)
-    return jnp.where(sq > _TINY, jnp.sqrt(safe), 0.0)
-
-
-def _unit(v, fallback=None):
-    """v / |v|, or ``fallback`` (default zeros) where |v| is (almost) zero."""
-    n = _norm(v)
-    ok = n > 1e-9
-    u = v / jnp.where(ok, n, 1.0)[..., None]
-    if fallback is None:
-        fallback = jnp.zeros_like(v)
-    return jnp.where(ok[..., None], u, fallback)
-
-
-def _sigmoid(z):
-    """0.5 (tanh(z) + 1): the authors' smooth switch."""
-    return 0.5 * (jnp.tanh(z) + 1.0)
-
-
-def _finite(*xs):
-    ok = jnp.asarray(True)
-    for x in xs:
-        ok = ok & jnp.all(jnp.isfinite(jnp.asarray(x)))
-    return ok
-
-
-def _clean(x, ok, fill=0.0):
-    """x where every input is finite, else a finite placeholder (keeps the kernels NaN-free)."""
-    x = jnp.asarray(x)
-    return jnp.where(ok, jnp.nan_to_num(x), jnp.asarray(fill, x.dtype))
-
-
-def _skew(v):
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    o = jnp.zeros_like(x)
-    return jnp.stack(
-        [jnp.stack([o, -z, y], -1), jnp.stack([z, o, -x], -1), jnp.stack([-y, x, o], -1)], -2
-    )
-
-
-def saturate(v, limit):
-    """Scale ``v`` down (keeping its direction) so that ``|v| <= limit``.
-
-    Args:
-      v: (n,) vector.
-      limit: () largest norm (``inf``: no limit).
-
-    Returns:
-      (n,) ``v * min(1, limit / |v|)``; zeros stay zeros.
-
-    Single instance; batch with ``jax.vmap``.
-    """
-    v = jnp.asarray(v, _dtype(v))
-    limit = jnp.asarray(limit, v.dtype)
-    n = _norm(v)
-    scale = jnp.where(n > limit, limit / jnp.where(n > 0, n, 1.0), 1.0)
-    return v * scale
-
-
-# ----------------------------------------------------------------------------------------------
-# Rotations
-# ----------------------------------------------------------------------------------------------
-
-
-def quat_to_matrix(q):
-    """Rotation matrix of a quaternion.
-
-    Args:
-      q: (4,) quaternion ``(w, x, y, z)``; normalised here (zero gives the identity).
-
-    Returns:
-      (3, 3) rotation matrix (world from body).
-
-    Single instance; batch with ``jax.vmap``.
-    """
-    q = jnp.asarray(q, _dtype(q))
-    q = _unit(q, jnp.asarray([1.0, 0.0, 0.0, 0.0], q.dtype))
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.stack(
-        [
-            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
-            jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
-            jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]),
-        ]
-    )
-
-
-def matrix_to_quat(r):
-    """Quaternion of a rotation matrix (Shepperd's method: stable for every angle).
-
-    Args:
-      r: (3, 3) rotation matrix.
-
-    Returns:
-      (4,) unit quaternion ``(w, x, y, z)`` with ``w >= 0``.
-
-    Single instance; batch with ``jax.vmap``.
-    """
-    r = jnp.asarray(r, _dtype(r))
-    r00, r01, r02 = r[0, 0], r[0, 1], r[0, 2]
-    r10, r11, r12 = r[1, 0], r[1, 1], r[1, 2]
-    r20, r21, r22 = r[2, 0], r[2, 1], r[2, 2]
-    tr = r00 + r11 + r22
-
-    def half_sqrt(a):
-        return 0.5 * jnp.sqrt(jnp.maximum(a, 1e-12))
-
-    w0 = half_sqrt(1.0 + tr)
-    qw = jnp.stack([w0, (r21 - r12) / (4 * w0), (r02 - r20) / (4 * w0), (r10 - r01) / (4 * w0)])
-    x0 = half_sqrt(1.0 + r00 - r11 - r22)
-    qx = jnp.stack([(r21 - r12) / (4 * x0), x0, (r01 + r10) / (4 * x0), (r02 + r20) / (4 * x0)])
-    y0 = half_sqrt(1.0 - r00 + r11 - r22)
-    qy = jnp.stack([(r02 - r20) / (4 * y0), (r01 + r10) / (4 * y0), y0, (r12 + r21) / (4 * y0)])
-    z0 = half_sqrt(1.0 - r00 - r11 + r22)
-    qz = jnp.stack([(r10 - r01) / (4 * z0), (r02 + r20) / (4 * z0), (r12 + r21) / (4 * z0), z0])
-    k = jnp.argmax(jnp.stack([tr, r00, r11, r22]))
-    q = jnp.stack([qw, qx, qy, qz])[k]
-    q = _unit(q, jnp.asarray([1.0, 0.0, 0.0, 0.0], q.dtype))
-    return jnp.where(q[0] < 0, -q, q)
-
-
-def rotvec_to_matrix(v):
-    """Exponential map: rotation by the angle ``|v|`` about the axis ``v / |v|``.
-
-    Args:
-      v: (3,) rotation vector (axis times angle, rad).
-
-    Returns:
-      (3, 3) rotation matrix (Rodrigues' formula, series near 0).
-
-    Single instance; batch with ``jax.vmap``.
-    """
-    v = jnp.asarray(v, _dtype(v))
-    t2 = jnp.sum(v * v)
-    small = t2 < 1e-6
-    t = jnp.sqrt(jnp.where(small, 1.0, t2))
-    a = jnp.where(small, 1.0 - t2 / 6.0, jnp.sin(t) / t)
-    b = jnp.where(small, 0.5 - t2 / 24.0, (1.0 - jnp.cos(t)) / jnp.where(small, 1.0, t2))
-    k = _skew(v)
-    return jnp.eye(3, dtype=v.dtype) + a * k + b * (k @ k)
-
-
-def matrix_to_rotvec(r):
-    """Logarithmic map: the rotation vector (axis times angle in [0, pi]) of a rotation.
-
-    Args:
-      r: (3, 3) rotation matrix.
-
-    Returns:
-      (3,) rotation vector; at exactly pi one of the two opposite vectors.
-
-    Single instance; batch with ``jax.vmap``.
-    """
-    q = matrix_to_quat(r)
-    w, xyz = q[0], q[1:]
-    s = _norm(xyz)
-    angle = 2.0 * jnp.arctan2(s, w)
-    ratio = jnp.where(s > 1e-7, angle / jnp.where(s > 1e-7, s, 1.0), 2.0 / jnp.maximum(w, 0.5))
-    return ratio * xyz
-
-
-def rotation_error(r, r_des):
-    """Orientation error from ``r`` to ``r_des`` as a world-frame rotation vector.
-
-    ``log(r_des r^T)``: the angular velocity ``w = k * rotation_error(r, r_des)`` turns ``r``
-    towards ``r_des`` along the geodesic (``dr/dt = [w]_x r``).
-
-    Args:
-      r: (3, 3) current rotation.
-      r_des: (3, 3) desired rotation.
-
-    Returns:
-      (3,) rotation vector (rad).
-
-    Single instance; batch with ``jax.vmap``.
-    """
-    return matrix_to_rotvec(jnp.asarray(r_des) @ jnp.swapaxes(jnp.asarray(r), -1, -2))
-
-
-def slerp(r0, r1, t):
-    """Geodesic interpolation of rotations: ``r0`` at ``t = 0``, ``r1`` at ``t = 1``.
-
-    Args:
-      r0: (3, 3) rotation.
-      r1: (3, 3) rotation.
-      t: () interpolation parameter.
-
-    Returns:
-      (3, 3) ``r0 exp(t log(r0^T r1))``.
-
-    Single instance; batch with ``jax.vmap``.
-    """
-    r0 = jnp.asarray(r0)
-    rel = matrix_to_rotvec(jnp.swapaxes(r0, -1, -2) @ jnp.asarray(r1))
-    return r0 @ rotvec_to_matrix(jnp.asarray(t, rel.dtype) * rel)
-
-
-def orientation_ds(r, r_des, gain, w_max=jnp.inf):
-    """First-order orientation DS: ``w = gain * log(r_des r^T)``, saturated at ``w_max``.
-
-    Args:
-      r: (3, 3) current rotation.
-      r_des: (3, 3) attractor rotation.
-      gain: () gain (1/s).
-      w_max: () angular speed limit (rad/s).
-
-    Returns:
-      (3,) angular velocity, world frame (rad/s).
-
-    Single instance; batch with ``jax.vmap``.
-    """
-    return saturate(gain * rotation_error(r, r_des), w_max)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -656,12 +316,6 @@ def _pad_angular(rotations, r_targets, gain_abs, gain_rel, w_max):
     w_rel = gain_rel * e_rel
     w = jnp.stack([w_abs - 0.5 * w_rel, w_abs + 0.5 * w_rel])
     return jax.vmap(lambda v: saturate(v, w_max))(w)
-
-
-def _sync_gain(cfg, speed, distance):
-    """Orientation gain that keeps pace with the position: ``sync * speed / distance``."""
-    g = cfg.orientation_sync * speed / jnp.maximum(distance, cfg.contact_tol)
-    return jnp.minimum(g, cfg.orientation_gain_max)
 
 
 def _common_saturation(lin, v_max):
@@ -861,140 +515,3 @@ def reach_ds(pads, rotations, box_rotation, box_position, box_width, cfg=DSConfi
         linear=jnp.where(ok, lin, 0.0), angular=jnp.where(ok, ang, 0.0),
         closing=closing, contact=ok & jnp.all(dist <= cfg.contact_tol), distance=dist,
         abs_target=a_t, rel_target=r_t, grasp=g, valid=ok)
-
-
-# ----------------------------------------------------------------------------------------------
-# Toss
-# ----------------------------------------------------------------------------------------------
-
-
-def toss_ds(position, rotation, release_position, release_velocity, release_rotation,
-            cfg=DSConfig(), *, speed=None):
-    """Toss DS of the object: passes through the release position with the release velocity.
-
-    With ``e = v_r / |v_r|`` (``(1, 0, 0)`` for a zero ``v_r``), ``d = x - x_r``, the signed
-    distance along the release line ``s = d . e`` and the offset from it ``n = d - s e``:
-
-    * line flow ``f_line = a(s) e - (V / L) n`` with ``V`` the speed along the line
-      (``|v_r|``, or ``speed``), ``L = lookahead`` and ``a(s) = min(V, k_s (s_E - s))``,
-      ``k_s = V / (s_E - s_h)``: a linear DS along the line towards the stop point
-      ``x_E = x_r + s_E e`` (``s_E = toss_stop rho``), saturated at ``V`` exactly up to
-      ``s_h = toss_hold rho`` past the release point. On the line it moves at ``V`` along
-      ``e``; off the line the offset decays as ``exp(-travel / L)`` whatever the speed (the
-      path is geometric: beta of Eq. 38 does not change it);
-    * far flow ``f_far = toss_gain (x_B - x)`` towards the approach point
-      ``x_B = x_r - toss_backoff rho e`` behind the release point (the authors' attractor
-      "0.4 rho behind");
-    * blend ``f = (1 - w) f_far + w f_line`` (the modulation ``M(x)`` of Eq. 31) with
-      ``w = tube(|n|) (1 - ahead(s) (1 - line(|n|)))``: the tube of radius ``tube_radius``
-      around the line, and past the release plane only states within ``pass_radius`` of the
-      line (those that went through the release point) keep following it, others go back
-      round through ``x_B``;
-    * saturation at ``max(v_max, V)``: the planned release speed, feasible by construction of
-      the release state, wins over the generic limit, as in the authors' code (saturation at
-      1.15 m/s, then rescaling to ``|v_toss|``).
-
-    Both parts contract the offset (``f . n = -((1 - w) toss_gain + w V / L) |n|^2 < 0``), so
-    there is no equilibrium off the line, and on it ``w = 1``: every state ends at ``x_E``,
-    and one that starts behind the release point within the tube passes within
-    ``|n_0| exp(-|s_0| / L)`` of it (the toss is accurate when the start is several ``L``
-    behind the release point), moving at ``V e`` there.
-
-    Why not the authors' form literally: ``ThrowingDS`` builds ``M(x)`` from tanh activations
-    around ``x_C = x_r - 0.1 rho e`` that replace the tangential part of a DS aimed at ``x_B``
-    by ``v_toss``, mixes 30 % of the unmodulated DS back in, and then forces the speed to a
-    low-pass-filtered ``|v_toss|`` everywhere. The field above keeps its two ingredients (an
-    attractor behind the release point, and a flow aligned with ``v_toss`` near the line
-    through it) but has the properties one can state and test: convergence to the line at a
-    known rate, the exact release velocity on it, a bounded speed, and a stop after the
-    release. The authors' speed ramp (``|v_toss|`` low-passed 0.9 / 0.1 per 5 ms from the
-    contact speed) is available by passing the ramped value as ``speed``.
-
-    Orientation: ``w = k e_R`` towards the release rotation with
-    ``k = max(toss_orientation_gain, orientation_sync V / |x - x_r|)`` (capped), so the object
-    reaches the release orientation with the position and turns no more at release; saturated
-    at ``w_max``.
-
-    Args:
-      position: (3,) object position, the pads' mid-point (m).
-      rotation: (3, 3) object rotation.
-      release_position: (3,) planned release position ``x_r`` (m).
-      release_velocity: (3,) planned release velocity ``v_r`` (m/s).
-      release_rotation: (3, 3) planned release rotation of the object.
-      cfg: ``DSConfig``.
-      speed: () speed along the release line before release (m/s); default ``|v_r|``. The
-        normal gain scales with it, so the path does not depend on it; pass the authors' ramp
-        (low-passed from the contact speed) here.
-
-    Returns:
-      ``TossMotion`` (the object twist; ``rigid_pad_twists`` gives the pads').
-
-    Single instance; batch with ``jax.vmap``.
-    """
-    args = (position, rotation, release_position, release_velocity, release_rotation)
-    dt = _dtype(*args) if speed is None else _dtype(*args, speed)
-    ok = _finite(*args) if speed is None else _finite(*args, speed)
-    eye = jnp.eye(3, dtype=dt)
-    x = _clean(jnp.asarray(position, dt), ok)
-    x_r = _clean(jnp.asarray(release_position, dt), ok)
-    v_r = _clean(jnp.asarray(release_velocity, dt), ok)
-    r = jnp.where(ok, jnp.nan_to_num(jnp.asarray(rotation, dt)), eye)
-    r_r = jnp.where(ok, jnp.nan_to_num(jnp.asarray(release_rotation, dt)), eye)
-
-    v_norm = _norm(v_r)
-    e = _unit(v_r, jnp.asarray([1.0, 0.0, 0.0], dt))
-    v_line = v_norm if speed is None else _clean(jnp.asarray(speed, dt), ok)
-    v_line = jnp.maximum(v_line, cfg.toss_min_speed)
-    v_cap = jnp.maximum(cfg.v_max, v_line)
-
-    rho = cfg.rho
-    s_b = -cfg.toss_backoff * rho
-    s_e = cfg.toss_stop * rho
-    s_h = cfg.toss_hold * rho
-    d = x - x_r
-    s = jnp.dot(d, e)
-    n = d - s * e
-    off = _norm(n)
-
-    k_s = v_line / (s_e - s_h)
-    a = jnp.minimum(v_line, k_s * (s_e - s))
-    f_line = a * e - (v_line / cfg.lookahead) * n
-    f_far = cfg.toss_gain * ((x_r + s_b * e) - x)
-
-    tube = _sigmoid(cfg.tube_slope * (cfg.tube_radius - off))
-    on_line = _sigmoid(cfg.pass_slope * (cfg.pass_radius - off))
-    ahead = _sigmoid(cfg.ahead_slope * s)
-    w = tube * (1.0 - ahead * (1.0 - on_line))
-    lin = saturate((1.0 - w) * f_far + w * f_line, v_cap)
-
-    dist = _norm(d)
-    k_o = jnp.maximum(cfg.toss_orientation_gain, _sync_gain(cfg, v_line, dist))
-    ang = orientation_ds(r, r_r, k_o, cfg.w_max)
-    stop = _sigmoid(cfg.stop_slope * (cfg.stop_range - _norm(x - (x_r + s_e * e))))
-    return TossMotion(
-        linear=jnp.where(ok, lin, 0.0), angular=jnp.where(ok, ang, 0.0), along=s, offset=off,
-        distance=dist, activation=w, stop_activation=stop, passed=ok & (s >= 0), valid=ok)
-
-
-def rigid_pad_twists(linear, angular, object_position, pads):
-    """Pad twists that move a rigidly held object with the twist ``(v_o, w_o)``.
-
-    ``v_i = v_o + w_o x (x_i - x_o)``, ``w_i = w_o``: the pads keep their places on the object,
-    so ``J_c dq = 0`` of the grasp (Eq. 4) is met by these commands.
-
-    Args:
-      linear: (3,) object linear velocity (m/s).
-      angular: (3,) object angular velocity, world frame (rad/s).
-      object_position: (3,) object reference point (m).
-      pads: (2, 3) pad positions, left first (m).
-
-    Returns:
-      ``(linear, angular)``: (2, 3) and (2, 3) pad twists.
-
-    Single instance; batch with ``jax.vmap``.
-    """
-    linear, angular = jnp.asarray(linear), jnp.asarray(angular)
-    r = jnp.asarray(pads) - jnp.asarray(object_position)
-    lin = linear + jnp.cross(jnp.broadcast_to(angular, r.shape), r)
-    return lin, jnp.broadcast_to(angular, r.shape)
-

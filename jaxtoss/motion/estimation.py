@@ -7,12 +7,12 @@ Eq. 39 scales with ``v_bar^t``. Motion capture gives positions only (120 Hz, 1 m
 here); the controller runs at 200 Hz, so ``estimate`` predicts to any time between frames.
 
 Model. Per axis, a constant-velocity state (position, velocity) driven by white acceleration
-of spectral density ``q`` (``process_noise``): over ``dt``, ``F = [[1, dt], [0, 1]]`` and
-``Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]]``; the measurement is the position with variance
-``noise_std^2``. The axes are independent under this model, so the covariance is kept as three
-2x2 blocks (exactly the (6, 6) one without its zeros) and every update is closed-form
-(Joseph form, no matrix inverse). Timestamps are the frames' own: irregular spacing and
-missing frames are exact.
+of spectral density ``q`` (``process_noise``), the measurement the position with variance
+``noise_std^2``: the Kalman filter of ``jaxtoss.motion.kalman`` (closed-form, per-axis 2x2
+blocks). Timestamps are the frames' own: irregular spacing and missing frames are exact.
+This module is the estimator (settings, statuses, the frame-by-frame state machine and its
+eager front); its pytrees ``EstimatorState`` and ``TargetEstimate`` are defined in
+``jaxtoss.motion.estimator_state`` and re-exported here, as is ``savgol_fit``.
 
 How Savitzky-Golay and the Kalman filter combine, and why. Sec. 7 says only that "velocity
 information was estimated using a Savitzky-Golay smoother and a Kalman filter"; the authors'
@@ -35,7 +35,8 @@ where a model-free local fit is the right tool:
   degrees of freedom on ``y^T S^-1 y`` (``gate``). An outlier that enters an SG window
   corrupts the next ten outputs instead.
 * The SG fit (``savgol_fit``, a weighted least-squares polynomial over the window at any
-  time; it equals ``scipy.signal.savgol_filter`` on a regular window) serves two purposes.
+  time; it equals ``scipy.signal.savgol_filter`` on a regular window; module
+  ``jaxtoss.motion.savgol``) serves two purposes.
   (1) Re-acquisition: after ``reacquire_frames`` (N = 8) consecutive gated frames, they are
   fitted by a local straight line (the order-1 SG fit of those N frames). If every frame lies
   within the gate of that line they are a real change, not scattered outliers, and the
@@ -88,7 +89,6 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -97,6 +97,9 @@ import numpy as np
 from jaxtoss import status as _status
 from jaxtoss._checks import check_array, is_traced
 from jaxtoss._precision import highest_precision
+from jaxtoss.motion.estimator_state import _C, COUNTERS, EstimatorState, TargetEstimate
+from jaxtoss.motion.kalman import _kf_update, _pack, _predict, _reacquire
+from jaxtoss.motion.savgol import _savgol_fit, savgol_fit
 
 __all__ = [
     "COUNTERS",
@@ -216,233 +219,8 @@ class EstimatorConfig:
         return max(1, math.ceil(self.average_window * self.rate - 1e-9))
 
 
-#: Order of ``EstimatorState.counters``.
-COUNTERS = ("status", "used", "skipped", "rejected", "reacquisitions", "frames_since_start",
-            "consecutive_misses", "consecutive_rejections")
-_C = {name: i for i, name in enumerate(COUNTERS)}
-
-
-class EstimatorState(NamedTuple):
-    """The estimator between two frames (a pytree of 7 arrays; one target).
-
-    Few leaves, because a jitted call pays for each one; the properties name their parts.
-
-    Attributes:
-      frames: (L, 4) time (s) and measured position (m) of the last ``L =
-        config.buffer_length`` finite frames, oldest first (0 in empty slots).
-      frame_used: (L,) bool, the frame is part of the current track (used by the Kalman
-        filter, or re-acquired); the Savitzky-Golay window reads only these.
-      mean: (6,) Kalman mean, position then velocity, at ``update_time`` (m, m/s).
-      covariance: (3, 2, 2) Kalman covariance of (position, velocity) for each axis; the model
-        keeps the axes independent, so this is the (6, 6) covariance without its zeros.
-      clock: (2,) ``update_time``, the time of ``mean`` (the last used frame; the ``init``
-        time before any), and ``last_frame_time``, the newest finite frame's (-inf before
-        any; a frame not after it is skipped).
-      speeds: (M, 3) time (s), filtered speed ``|v|`` (m/s) and 1 (0 in empty slots) after
-        each used frame past the warm-up, for the last ``M = config.speed_buffer_length``
-        such frames.
-      counters: (8,) int32, in the order of ``COUNTERS``: ``status`` (``EstimatorStatus``
-        after the last frame); ``used`` (frames used in all); ``skipped`` (non-finite,
-        ``valid=False``, or not after the previous frame); ``rejected`` (gated out and never
-        used: re-acquired frames move from ``rejected`` to ``used``, so ``used + skipped +
-        rejected`` is the number of frames passed); ``reacquisitions`` (restarts from
-        consistent gated frames); ``frames_since_start`` (used since the (re)start);
-        ``consecutive_misses`` (frames since the last used one); ``consecutive_rejections``
-        (gated frames since the last used one).
-    """
-
-    frames: jax.Array
-    frame_used: jax.Array
-    mean: jax.Array
-    covariance: jax.Array
-    clock: jax.Array
-    speeds: jax.Array
-    counters: jax.Array
-
-    @property
-    def frame_times(self):
-        """(L,) times of the buffered frames."""
-        return self.frames[..., 0]
-
-    @property
-    def frame_positions(self):
-        """(L, 3) positions of the buffered frames."""
-        return self.frames[..., 1:]
-
-    @property
-    def update_time(self):
-        """() time of the Kalman mean."""
-        return self.clock[..., 0]
-
-    @property
-    def last_frame_time(self):
-        """() time of the newest finite frame (-inf before any)."""
-        return self.clock[..., 1]
-
-    @property
-    def started(self):
-        """() bool, the filter has used a frame."""
-        return self.used > 0
-
-    status = property(lambda self: self.counters[..., _C["status"]],
-                      doc="() int32 ``EstimatorStatus`` after the last frame.")
-    used = property(lambda self: self.counters[..., _C["used"]], doc="() frames used.")
-    skipped = property(lambda self: self.counters[..., _C["skipped"]], doc="() frames skipped.")
-    rejected = property(lambda self: self.counters[..., _C["rejected"]],
-                        doc="() frames gated out and never used.")
-    reacquisitions = property(lambda self: self.counters[..., _C["reacquisitions"]],
-                              doc="() restarts from consistent gated frames.")
-    frames_since_start = property(lambda self: self.counters[..., _C["frames_since_start"]],
-                                  doc="() frames used since the (re)start.")
-    consecutive_misses = property(lambda self: self.counters[..., _C["consecutive_misses"]],
-                                  doc="() frames since the last used one.")
-    consecutive_rejections = property(
-        lambda self: self.counters[..., _C["consecutive_rejections"]],
-        doc="() gated frames since the last used one.")
-
-
-class TargetEstimate(NamedTuple):
-    """The target's state predicted to a query time.
-
-    Attributes:
-      position: (3,) position (m).
-      velocity: (3,) velocity (m/s).
-      average_speed: () mean of the filtered speeds after the frames of the last
-        ``average_window`` seconds, ``v_bar^t`` of Eq. 37 (m/s); the current speed when the
-        window holds none.
-      covariance: (6, 6) covariance of (position, velocity).
-      status: () int32 ``EstimatorStatus``.
-    """
-
-    position: jax.Array
-    velocity: jax.Array
-    average_speed: jax.Array
-    covariance: jax.Array
-    status: jax.Array
-
-
 # --------------------------------------------------------------------------------------------
 # Kernels.
-
-
-@highest_precision
-def _savgol_fit(times, values, weights, t_eval, order: int):
-    """Savitzky-Golay smoothing: weighted least-squares polynomial of a window, at one time.
-
-    On a regular window with unit weights, the value at the last sample equals
-    ``scipy.signal.savgol_filter(values, W, order, mode="interp")[-1]`` and the derivative the
-    same with ``deriv=1, delta=dt``. Irregular times and zero weights (missing frames) are
-    allowed; with ``n`` positive weights the order drops to ``min(order, n - 1)``.
-
-    Args:
-      times: (W,) sample times (s); only those with a positive weight are read.
-      values: (W, D) samples.
-      weights: (W,) non-negative weights (0: not a sample).
-      t_eval: () time at which the polynomial is evaluated.
-      order: static polynomial order, >= 0.
-
-    Returns:
-      ``(value, derivative)``: (D,) polynomial and its time derivative at ``t_eval``; zeros
-      when no weight is positive.
-
-    Single instance; batch with ``jax.vmap``.
-    """
-    times = jnp.asarray(times)
-    values = jnp.asarray(values)
-    dtype = values.dtype
-    w = jnp.asarray(weights, dtype)
-    on = w > 0
-    n = jnp.sum(on)
-    t_eval = jnp.asarray(t_eval, dtype)
-    # Centre and scale the window to [-1, 1] for a well-conditioned Gram matrix.
-    t_lo = jnp.min(jnp.where(on, times, jnp.inf))
-    t_hi = jnp.max(jnp.where(on, times, -jnp.inf))
-    centre = jnp.where(n > 0, 0.5 * (t_lo + t_hi), t_eval)
-    half = jnp.where(n > 1, 0.5 * (t_hi - t_lo), 1.0)
-    half = jnp.where(half > 0, half, 1.0)
-    s = jnp.where(on, (times - centre) / half, 0.0)
-    powers = jnp.arange(order + 1)
-    vander = s[:, None] ** powers  # (W, k)
-    gram = vander.T @ (w[:, None] * vander)
-    rhs = vander.T @ (w[:, None] * values)
-    keep = powers < n  # order drops to n - 1 with n samples
-    both = keep[:, None] & keep[None, :]
-    gram = jnp.where(both, gram, jnp.eye(order + 1, dtype=dtype))
-    rhs = jnp.where(keep[:, None], rhs, 0.0)
-    coef = jnp.linalg.solve(gram, rhs)  # (k, D)
-    se = (t_eval - centre) / half
-    basis = se ** powers
-    dbasis = jnp.where(powers > 0, powers * se ** jnp.maximum(powers - 1, 0), 0.0)
-    value = basis @ coef
-    deriv = (dbasis @ coef) / half
-    return value, deriv
-
-
-def _predict(mean, cov, dt, q):
-    """Constant-velocity prediction by ``dt`` (either sign) under white acceleration ``q``."""
-    p, v = mean[:3], mean[3:]
-    a = jnp.abs(dt)
-    p00, p01, p11 = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
-    n00 = p00 + 2.0 * dt * p01 + dt * dt * p11 + q * a ** 3 / 3.0
-    n01 = p01 + dt * p11 + q * dt * a / 2.0
-    n11 = p11 + q * a
-    return jnp.concatenate([p + v * dt, v]), _pack(n00, n01, n11)
-
-
-def _pack(c00, c01, c11):
-    """(3, 2, 2) per-axis covariance from its three entries."""
-    return jnp.stack([jnp.stack([c00, c01], -1), jnp.stack([c01, c11], -1)], -2)
-
-
-def _kf_update(mean_p, cov_p, y, r):
-    """Kalman update with a position measurement (innovation ``y``), Joseph form per axis."""
-    p00, p01, p11 = cov_p[:, 0, 0], cov_p[:, 0, 1], cov_p[:, 1, 1]
-    s = p00 + r
-    k0, k1 = p00 / s, p01 / s
-    mean = mean_p + jnp.concatenate([k0 * y, k1 * y])
-    a = 1.0 - k0
-    n00 = a * a * p00 + k0 * k0 * r
-    n01 = a * (p01 - k1 * p00) + k0 * k1 * r
-    n11 = k1 * k1 * p00 - 2.0 * k1 * p01 + p11 + k1 * k1 * r
-    return mean, _pack(n00, n01, n11)
-
-
-def _reacquire(times, positions, t, mean_p, cov_p, r, gate):
-    """Restart from N consecutive gated frames, if they lie on one line within the gate.
-
-    The frames are fitted twice: a free straight line (position and velocity), and a
-    position offset with the filter's velocity kept (a jump of the tray along the belt leaves
-    the belt's speed alone). They are *consistent* when each frame lies within the gate of
-    the free line; the filter's velocity is kept when the free line's velocity differs from
-    it by less than the gate (Mahalanobis, 3 dof), else the free line is taken.
-
-    Returns:
-      ``(mean (6,), covariance (3, 2, 2), consistent (), kept_velocity ())`` at time ``t``.
-    """
-    tau = times - t  # (N,) <= 0
-    tau_bar = jnp.mean(tau)
-    dtau = tau - tau_bar
-    s_tt = jnp.maximum(jnp.sum(dtau * dtau), jnp.finfo(tau.dtype).tiny)
-    z_bar = jnp.mean(positions, axis=0)  # (3,)
-    n = tau.shape[0]
-    v1 = jnp.sum(dtau[:, None] * (positions - z_bar), axis=0) / s_tt  # (3,)
-    p1 = z_bar - v1 * tau_bar
-    resid = positions - p1 - tau[:, None] * v1
-    consistent = jnp.all(jnp.sum(resid * resid, axis=1) / r <= gate)
-    v_kf = mean_p[3:]
-    p11 = cov_p[:, 1, 1]
-    d = v1 - v_kf
-    keep = jnp.sum(d * d / (r / s_tt + p11)) <= gate
-    # Free line: least-squares covariance.
-    var_v1 = r / s_tt
-    free_cov = _pack(jnp.full(3, r / n) + tau_bar ** 2 * var_v1, jnp.full(3, -tau_bar * var_v1),
-                     jnp.full(3, var_v1))
-    # Jump: offset with the filter's velocity (and its variance).
-    p0 = z_bar - v_kf * tau_bar
-    jump_cov = _pack(r / n + tau_bar ** 2 * p11, -tau_bar * p11, p11)
-    mean = jnp.where(keep, jnp.concatenate([p0, v_kf]), jnp.concatenate([p1, v1]))
-    cov = jnp.where(keep, jump_cov, free_cov)
-    return mean, cov, consistent, keep
 
 
 def _shift_in(buffer, value, push):
@@ -643,43 +421,7 @@ _init_jit = jax.jit(_init, static_argnames=("config", "dtype"))
 _update_jit = jax.jit(_update, static_argnames="config")
 _estimate_jit = jax.jit(_estimate, static_argnames="config")
 _window_fit_jit = jax.jit(_window_fit, static_argnames="config")
-_savgol_fit_jit = jax.jit(_savgol_fit, static_argnames="order")
 _filter_track_jit = jax.jit(_filter_track, static_argnames=("config", "return_state"))
-
-
-def savgol_fit(times, values, weights, t_eval, order: int):
-    """Savitzky-Golay smoothing: weighted least-squares polynomial of a window, at one time.
-
-    On a regular window with unit weights, the value at the last sample equals
-    ``scipy.signal.savgol_filter(values, W, order, mode="interp")[-1]`` and the derivative the
-    same with ``deriv=1, delta=dt``. Irregular times and zero weights (missing frames) are
-    allowed; with ``n`` positive weights the order drops to ``min(order, n - 1)``.
-
-    Args:
-      times: (W,) sample times (s); only those with a positive weight are read.
-      values: (W, D) samples.
-      weights: (W,) non-negative weights (0: not a sample).
-      t_eval: () time at which the polynomial is evaluated.
-      order: static polynomial order, >= 0.
-
-    Returns:
-      ``(value, derivative)``: (D,) polynomial and its time derivative at ``t_eval``; zeros
-      when no weight is positive.
-
-    Raises:
-      ValueError: (eagerly) inconsistent shapes or a negative order.
-
-    Single instance; batch with ``jax.vmap``.
-    """
-    if not isinstance(order, int) or order < 0:
-        raise ValueError(f"order: expected an int >= 0, got {order!r}")
-    if not is_traced(times, values, weights):
-        shapes = [np.shape(a) for a in (times, values, weights)]
-        n = shapes[0][0] if len(shapes[0]) == 1 else -1
-        if n < 1 or len(shapes[1]) != 2 or shapes[1][0] != n or shapes[2] != (n,):
-            raise ValueError("times, values, weights: expected shapes (W,), (W, D), (W,), got "
-                             + ", ".join(map(str, shapes)))
-    return _savgol_fit_jit(times, values, weights, t_eval, order=order)
 
 
 def init(config: EstimatorConfig, position=None, time=0.0, *, dtype=None) -> EstimatorState:

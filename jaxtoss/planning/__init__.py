@@ -1,14 +1,22 @@
 """Stage 4, planning (problems P1 and P2): the release state, the tossable workspace built
 from it, the intercept on the target's path, and the planner that chains them.
 
-Modules, in dependency order: ``qp`` (small dense QPs, pure-JAX interior point and Clarabel),
-``release`` (the feasible release state, Algorithm 1), ``workspace`` (the tossable workspace:
-release-solver labels and their GMM, Sec. 5, Eq. 30), ``interception`` (intercept and
-state-to-go, Eq. 32-37), ``planner`` (``plan_toss`` / ``replan``). Imports only from the stages
-before it (flight, learning, robot) and the utilities.
+Modules, in dependency order: ``qp_problem`` (the dense QP, its settings, statuses and
+assembly helpers), ``qp_ipm`` (the pure-JAX interior point), ``qp_clarabel`` (the Clarabel
+backend), ``qp`` (``solve``, and every QP name), ``release_config`` (``ReleaseConfig``,
+``ReleaseStatus``), ``release_checks`` (``check_release``), ``release_qp`` (the grasp-keeping
+QPs of an SQP iteration), ``release`` (the feasible release state, Algorithm 1),
+``workspace_model`` (``TossableWorkspace``, Eq. 30), ``workspace`` (how it is learned:
+release-solver labels and their GMM, Sec. 5), ``robot_motion`` (the robot's path under a
+linear DS, Eq. 35), ``interception`` (intercept and state-to-go, Eq. 32-37),
+``planner_kernel`` (``plan_kernel``), ``planner`` (``plan_toss`` / ``replan``). Imports only
+from the stages before it (flight, learning, robot) and the utilities.
 """
 
-from jaxtoss.planning import qp, release, workspace, interception, planner  # noqa: I001 (order)
+from jaxtoss.planning import qp_problem, qp_ipm, qp_clarabel, qp  # noqa: I001 (order)
+from jaxtoss.planning import release_config, release_checks, release_qp, release  # noqa: I001
+from jaxtoss.planning import workspace_model, workspace, robot_motion  # noqa: I001 (order)
+from jaxtoss.planning import interception, planner_kernel, planner  # noqa: I001 (order)
 from jaxtoss.planning.interception import (
     Intercept,
     InterceptStatus,
@@ -40,10 +48,19 @@ from jaxtoss.planning.release import (
 from jaxtoss.planning.workspace import TossableWorkspace
 
 __all__ = [
+    "qp_problem",
+    "qp_ipm",
+    "qp_clarabel",
     "qp",
+    "release_config",
+    "release_checks",
+    "release_qp",
     "release",
+    "workspace_model",
     "workspace",
+    "robot_motion",
     "interception",
+    "planner_kernel",
     "planner",
     "Intercept",
     "InterceptStatus",

@@ -47,16 +47,18 @@ the loop also stops earlier. The exact rollout runs only for candidates whose dr
 landing point lies near that of ``v_r`` (a cheap gate; under ``jit`` without ``vmap`` the
 skipped work costs nothing).
 
-Feasibility is decided by ``check_release`` from forward kinematics of the returned ``(q, dq)``
-alone, independently of the solver's internals: joint limits, the pads' distance (within
-``grasp_distance_tol`` of the box width) and relative rotation (``grasp_rotation_tol``), the box
-orientation (``orientation_tol``), its spin (``max_release_spin``), the velocity-level grasp
-``|J_c dq|`` (``grasp_tol``) and the exact landing (``landing_tol``); the status names the first
-check that failed.
+Feasibility is decided by ``check_release`` (``jaxtoss.planning.release_checks``) from
+forward kinematics of the returned ``(q, dq)`` alone, independently of the solver's internals;
+the status names the first check that failed.
 
 Both QP levels go through ``jaxtoss.planning.qp.solve``: ``backend="clarabel"`` (host callback) or
 ``"jax"`` (batched interior point; ``solve_release_batch`` vmaps it). The whole solve is one
 ``lax.while_loop`` compiled once per (backend, config, robot structure).
+
+Modules: ``release_config`` (``ReleaseConfig``, ``ReleaseStatus``), ``release_checks``
+(``check_release``, ``ReleaseCheck``), ``release_qp`` (the grasp-keeping QPs: top level and
+polish) and this one, the SQP loop and its eager fronts ``solve_release`` and
+``solve_release_batch``; their public names are re-exported here.
 
 References:
   M. Bombile, A. Billard, Sec. 4.2-4.4, Eq. 14-29, Algorithm 1.
@@ -65,10 +67,7 @@ References:
 from __future__ import annotations
 
 import collections
-import dataclasses
-import enum
 import functools
-import math
 from typing import NamedTuple
 
 import jax
@@ -80,18 +79,29 @@ from jaxtoss._precision import highest_precision
 from jaxtoss.flight import projectile
 from jaxtoss.learning import throwing_map
 from jaxtoss.planning import qp
+from jaxtoss.planning.release_checks import (
+    ReleaseCheck,
+    _box_size,
+    _check_kernel,  # noqa: F401 (re-exported: release._check_kernel)
+    _checks,
+    _default_robot,
+    _landing_error,
+    _stacked,
+    check_release,
+)
+from jaxtoss.planning.release_config import ReleaseConfig, ReleaseStatus
+from jaxtoss.planning.release_qp import _grasp_basis, _polish, _solve_grasped, _top_level
 from jaxtoss.robot import DualArm, dual_grasp_kinematics, dual_tool_kinematics
 from jaxtoss.robot.closure import (
     PAPER_BOX_SIZE,
     default_start,
     grasp_configuration,
     grasp_error,
-    grasp_measures,
     project_to_grasp,
     relative_jacobian,
     rotation_error,
 )
-from jaxtoss.status import register, status_message
+from jaxtoss.status import status_message
 
 __all__ = [
     "ReleaseCheck",
@@ -105,157 +115,6 @@ __all__ = [
     "solve_release",
     "solve_release_batch",
 ]
-
-
-@register({
-    "NO_FEASIBLE_VELOCITY": "no feasible velocity: joint velocity limits keep the achievable "
-    "release velocity from landing within tolerance",
-    "JOINT_LIMITS": "joint limits violated by the final state",
-    "NOT_CONVERGED": "no convergence within the iteration budget",
-    "GRASP_VIOLATED": "velocity-level grasp violated: |J_c dq| over grasp_tol, the pads "
-    "would not move as one body",
-    "QP_FAILED": "a QP of the SQP failed (infeasible or numerical failure)",
-    "OUT_OF_DOMAIN": "landing point outside the throwing map's trained domain",
-    "ETA_OUT_OF_RANGE": "eta outside the throwing map's trained range",
-    "INVALID_INPUT": "non-finite landing point, eta, start state or box size",
-    "GRASP_DISTANCE": "grasp open or squeezed: the pads' distance differs from the box width "
-    "by more than grasp_distance_tol",
-    "GRASP_ROTATION": "grasp twisted: the pads' relative rotation differs from the grasp's by "
-    "more than grasp_rotation_tol",
-    "ORIENTATION": "the box's orientation is off the requested release orientation by more "
-    "than orientation_tol",
-    "SPIN": "the box spins faster than max_release_spin at release",
-    "BAD_START": "the start configuration q0 does not hold the box (grasp error over "
-    "start_tol)",
-})
-class ReleaseStatus(enum.IntEnum):
-    """Why a release-state solve ended (``ReleaseState.status``; codes of ``jaxtoss.status``)."""
-
-    FEASIBLE = 0  # a release state passing every check of ``check_release``
-    OK = 0  # alias of FEASIBLE (every status enum has OK = 0)
-    NO_FEASIBLE_VELOCITY = 101  # limits keep the achievable velocity from landing on target
-    JOINT_LIMITS = 102  # the last state violates joint position or velocity limits
-    NOT_CONVERGED = 103  # iteration budget spent while still improving
-    GRASP_VIOLATED = 104  # velocity level: |J_c dq| too large
-    QP_FAILED = 105  # a QP reported infeasible or a numerical failure
-    OUT_OF_DOMAIN = 106  # the relative landing point left the throwing map's trained domain
-    ETA_OUT_OF_RANGE = 107  # eta outside the throwing map's trained range
-    INVALID_INPUT = 108  # non-finite landing point, eta, start state or box size
-    GRASP_DISTANCE = 109  # position level: the pads' distance is not the box width
-    GRASP_ROTATION = 110  # position level: the pads' relative rotation is not the grasp's
-    ORIENTATION = 111  # the box is not at the requested release orientation
-    SPIN = 112  # the box's angular velocity exceeds max_release_spin
-    BAD_START = 113  # q0 does not hold the box
-
-
-@dataclasses.dataclass(frozen=True)
-class ReleaseConfig:
-    """SQP settings (hashable: static under jit; the one source of the defaults, served to
-    Hydra by ``jaxtoss.config``).
-
-    Attributes:
-      dt: step length of Eq. 19 (s).
-      max_iterations: iteration budget.
-      plateau_iterations: consecutive iterations of negligible cost change that stop the solve.
-      plateau_tol: relative cost change counted as negligible.
-      landing_tol: accepted landing error under the exact free-flight model (m).
-      grasp_tol: largest accepted ``|J_c dq|_inf`` (m/s).
-      grasp_distance_tol: largest accepted ``| |p_R - p_L| - box width |`` (m).
-      grasp_rotation_tol: largest accepted angle between the pads' relative rotation and the
-        grasp's (rad; 0.5 degree).
-      orientation_tol: largest accepted angle between the box's orientation and the requested
-        release orientation (rad; 2 degrees).
-      max_release_spin: largest accepted angular speed of the box at release (rad/s; the
-        paper's no-rotation assumption). Imposed in every top-level QP as
-        ``|w_i| <= max_release_spin / sqrt(3)`` per world axis.
-      projection_iterations: Gauss-Newton steps onto the grasp manifold per SQP iteration.
-      start_tol: largest grasp error ``|e_grasp(q0)|_inf`` (m, rad) of a start configuration
-        that counts as holding the box (it is then projected onto the grasp exactly).
-      gamma: weight of the feasibility task against the minimum-velocity task (Eq. 29).
-      kp, kd: gains of Eq. 29 (times identity).
-      kp_orientation, kd_orientation: PD gains of the orientation task.
-      w_position, w_orientation: weights of the bottom-level tasks (Eq. 22, 28).
-      w_angular: top-level weight on the object's angular velocity.
-      damping: Tikhonov weight on dq (top) and ddq (bottom).
-      pinv_damping: damping of the inverse of ``J_r`` in Eq. 29.
-      stop_at_first_feasible: the paper's rule, made precise: stop at the first feasible
-        candidate landing within ``accurate_tol``; a feasible one landing between
-        ``accurate_tol`` and ``landing_tol`` lets the loop run on for at most ``patience``
-        iterations, and the most accurate feasible candidate is returned
-        (``accurate_tol = landing_tol`` is the paper's rule exactly). False runs on to the
-        plateau and returns the slowest feasible release seen.
-      accurate_tol: landing error (m) that stops the loop at once (see above).
-      patience: iterations the loop may run on after its first feasible candidate.
-      polish_iterations: Gauss-Newton steps on the exact landing error of a candidate within
-        ``polish_radius`` of the target (beyond the paper; 0: off).
-      polish_radius: largest landing error (m) of a candidate that gets polished.
-      polish_tol: landing error (m) below which a candidate is left as it is.
-      polish_damping: proximal weight of a polish step.
-      polish_weight: weight of the landing residual against the angular-velocity term.
-      qp: ``jaxtoss.planning.qp.QPSettings`` of both levels. An approximate QP step is enough inside
-        the SQP (the next iteration corrects it, and the returned state's limits, grasp and
-        landing are verified independently), hence the loose ``reduced_tol_factor``.
-    """
-
-    dt: float = 0.15
-    max_iterations: int = 60
-    plateau_iterations: int = 5
-    plateau_tol: float = 1e-2
-    landing_tol: float = 0.05
-    grasp_tol: float = 1e-3
-    grasp_distance_tol: float = 1e-3
-    grasp_rotation_tol: float = math.radians(0.5)
-    orientation_tol: float = math.radians(2.0)
-    max_release_spin: float = 0.1
-    projection_iterations: int = 2
-    start_tol: float = 0.01
-    gamma: float = 0.8
-    kp: float = 6.0
-    kd: float = 6.0
-    kp_orientation: float = 10.0
-    kd_orientation: float = 5.0
-    w_position: float = 1.0
-    w_orientation: float = 0.5
-    w_angular: float = 1.0
-    damping: float = 1e-4
-    pinv_damping: float = 1e-2
-    stop_at_first_feasible: bool = True
-    accurate_tol: float = 0.005
-    patience: int = 6
-    polish_iterations: int = 2
-    polish_radius: float = 0.25
-    polish_tol: float = 0.002
-    polish_damping: float = 1e-3
-    polish_weight: float = 100.0
-    qp: qp.QPSettings = qp.QPSettings(max_iterations=50, reduced_tol_factor=1e4)
-
-
-class ReleaseCheck(NamedTuple):
-    """The checks of a release state, recomputed from ``(q, dq)`` by forward kinematics.
-
-    Attributes:
-      limits: () bool: joint positions and velocities within their limits.
-      grasp_velocity_error: () ``|J_c dq|_inf`` (m/s; Eq. 4, the velocity-level grasp).
-      pad_distance_error: () ``|p_R - p_L| - box width`` (m; positive: pads too far apart).
-      pad_rotation_error: () angle of the pads' relative rotation from the grasp's (rad).
-      orientation_error: () angle of the box from the requested release orientation (rad).
-      spin: () the box's angular speed ``|J_w dq|`` (rad/s).
-      landing_error: () distance of the exact landing point from the target (m); inf when the
-        flight never comes down to the target's height.
-      status: () int32 ``ReleaseStatus``: OK, or the first failed check in the order above
-        (landing last: ``NO_FEASIBLE_VELOCITY``).
-      feasible: () bool: every check passed.
-    """
-
-    limits: jax.Array
-    grasp_velocity_error: jax.Array
-    pad_distance_error: jax.Array
-    pad_rotation_error: jax.Array
-    orientation_error: jax.Array
-    spin: jax.Array
-    landing_error: jax.Array
-    status: jax.Array
-    feasible: jax.Array
 
 
 class ReleaseState(NamedTuple):
@@ -289,96 +148,6 @@ class ReleaseState(NamedTuple):
 
 
 # --------------------------------------------------------------------------------------------
-# The checks of a release state.
-
-
-def _stacked(robot: DualArm, name: str, dtype):
-    """(14,) a per-arm limit vector, left arm first (traceable)."""
-    return jnp.concatenate([jnp.asarray(getattr(a, name), dtype) for a in robot.arms])
-
-
-def _landing_error(position, velocity, eta, target):
-    """Exact landing error (m) of a release, inf where the flight misses the target's plane."""
-    land = projectile.landing(position, velocity, eta, target[2], early_exit=True)
-    err = jnp.linalg.norm(land.position - target)
-    return jnp.where(land.reached, err, jnp.asarray(jnp.inf, err.dtype))
-
-
-def _limits_hold(robot, q, dq):
-    dtype = q.dtype
-    q_min, q_max = _stacked(robot, "q_min", dtype), _stacked(robot, "q_max", dtype)
-    dq_max = _stacked(robot, "dq_max", dtype)
-    return (jnp.all(q >= q_min - 1e-6) & jnp.all(q <= q_max + 1e-6)
-            & jnp.all(jnp.abs(dq) <= dq_max * (1 + 1e-5) + 1e-6))
-
-
-def _checks(gk, q, dq, landing_error, box_width, r_des, robot, cfg: ReleaseConfig):
-    """``ReleaseCheck`` from the grasp kinematics ``gk`` at ``q`` and a landing error."""
-    m = grasp_measures(gk.tools, box_width, r_des)
-    limits = _limits_hold(robot, q, dq)
-    grasp_vel = jnp.max(jnp.abs(gk.jac_c @ dq))
-    spin = jnp.linalg.norm(gk.jac_o[3:] @ dq)
-    s = ReleaseStatus
-    fails = (
-        (~limits, s.JOINT_LIMITS),
-        (~(jnp.abs(m.pad_distance_error) <= cfg.grasp_distance_tol), s.GRASP_DISTANCE),
-        (~(m.pad_rotation_error <= cfg.grasp_rotation_tol), s.GRASP_ROTATION),
-        (~(grasp_vel <= cfg.grasp_tol), s.GRASP_VIOLATED),
-        (~(m.orientation_error <= cfg.orientation_tol), s.ORIENTATION),
-        (~(spin <= cfg.max_release_spin * (1 + 1e-4) + 1e-6), s.SPIN),
-        (~(landing_error <= cfg.landing_tol), s.NO_FEASIBLE_VELOCITY),
-    )
-    status = jnp.asarray(s.OK, jnp.int32)
-    for failed, code in reversed(fails):  # the first failure in the order above wins
-        status = jnp.where(failed, jnp.int32(code), status)
-    return ReleaseCheck(limits, grasp_vel, m.pad_distance_error, m.pad_rotation_error,
-                        m.orientation_error, spin, landing_error, status, status == s.OK)
-
-
-@highest_precision
-def _check_kernel(robot, q, dq, target, eta, box_width, r_des, cfg):
-    gk = dual_grasp_kinematics(robot, q)
-    err = _landing_error(gk.object_position, gk.jac_o[:3] @ dq, eta, target)
-    return _checks(gk, q, dq, err, box_width, r_des, robot, cfg)
-
-
-_check_jit = jax.jit(_check_kernel, static_argnames=("cfg",))
-
-
-def check_release(q, dq, landing_position, eta, *, robot: DualArm | None = None,
-                  box_size=PAPER_BOX_SIZE, release_orientation=None,
-                  config: ReleaseConfig = ReleaseConfig()) -> ReleaseCheck:
-    """Check a release state ``(q, dq)`` from forward kinematics alone (no solver state).
-
-    Single instance (jitted); batch with ``jax.vmap`` over ``release._check_kernel``.
-
-    Args:
-      q: (14,) joint positions, left arm first.
-      dq: (14,) joint velocities.
-      landing_position: (3,) the target the release must land on (m).
-      eta: () drag parameter of the object (1/m).
-      robot: the dual arm; ``DualArm.default()`` when None.
-      box_size: (3,) box edges (m); the pads hold the y faces, so the width is ``box_size[1]``.
-      release_orientation: (3, 3) requested box orientation; identity (level) when None.
-      config: the tolerances (``ReleaseConfig``).
-
-    Returns:
-      ``ReleaseCheck``.
-    """
-    check_array("q", q, last_dims=(14,))
-    check_array("dq", dq, last_dims=(14,))
-    check_array("landing_position", landing_position, last_dims=(3,))
-    dtype = jnp.result_type(jnp.asarray(q), jnp.float32)
-    robot = _default_robot() if robot is None else robot
-    r_des = (jnp.eye(3, dtype=dtype) if release_orientation is None
-             else jnp.asarray(release_orientation, dtype))
-    width = jnp.asarray(_box_size(box_size)[1], dtype)
-    return _check_jit(robot, jnp.asarray(q, dtype), jnp.asarray(dq, dtype),
-                      jnp.asarray(landing_position, dtype), jnp.asarray(eta, dtype), width,
-                      r_des, config)
-
-
-# --------------------------------------------------------------------------------------------
 # One SQP solve.
 
 
@@ -408,123 +177,12 @@ class _Carry(NamedTuple):
     last: _Candidate  # the latest iterate's candidate
 
 
-# The grasp fixes the pads' relative twist: J_rel (6 x 14) has rank 6.
-_GRASP_RANK = 6
-
-
-class _GraspBasis(NamedTuple):
-    """One SVD of ``J_rel`` per SQP iteration, shared by every QP of that iteration."""
-
-    null: jax.Array  # (14, 8) orthonormal basis of null(J_rel): the motions that keep the grasp
-    u: jax.Array  # (6, 6) left singular vectors of the range
-    s_inv: jax.Array  # (6,) inverted singular values (0 below rtol * s_max)
-    v: jax.Array  # (14, 6) right singular vectors of the row space
-
-
-def _grasp_basis(jac, rtol=1e-4) -> _GraspBasis:
-    u, s, vt = jnp.linalg.svd(jac, full_matrices=True)
-    r = _GRASP_RANK
-    keep = s[:r] > rtol * s[0]
-    s_inv = jnp.where(keep, 1.0 / jnp.where(keep, s[:r], 1.0), 0.0)
-    return _GraspBasis(vt[r:].T, u[:, :r], s_inv, vt[:r].T)
-
-
-def _solve_grasped(P, q, basis: _GraspBasis, lower, upper, cfg: ReleaseConfig, backend,
-                   offset=None, rows=None, rows_bound=None):
-    """``min 1/2 x'Px + q'x`` s.t. ``J x = J offset``, ``lower <= x <= upper`` and
-    ``|rows x| <= rows_bound``.
-
-    The grasp equality is eliminated with the iteration's null-space basis,
-    ``x = offset + N z``, so every QP of an iteration shares one SVD and the solver sees 8
-    unknowns with 14 two-sided rows ``lower - offset <= N z <= upper - offset`` (plus the
-    optional general rows): an equivalent problem, same optimum, no equality rows. Returns
-    ``(x (14,), converged ())``, ``x`` zero where the QP failed.
-    """
-    n_ = basis.null
-    off = jnp.zeros(n_.shape[0], n_.dtype) if offset is None else offset
-    a, lo, hi = n_, lower - off, upper - off
-    if rows is not None:
-        a = jnp.concatenate([a, rows @ n_])
-        lo = jnp.concatenate([lo, -rows_bound - rows @ off])
-        hi = jnp.concatenate([hi, rows_bound - rows @ off])
-    prob = qp.make_qp(n_.T @ P @ n_, n_.T @ (P @ off + q), A_ineq=a, l_ineq=lo, u_ineq=hi)
-    sol = qp.solve(prob, backend=backend, settings=cfg.qp)
-    return jnp.where(sol.converged, off + n_ @ sol.x, 0.0), sol.converged
-
-
-def _spin_bound(cfg: ReleaseConfig, dtype):
-    """(3,) per-axis bound of the box's angular velocity (a cube inside the spin ball)."""
-    return jnp.full(3, cfg.max_release_spin / math.sqrt(3.0), dtype)
-
-
-def _top_level(gk, basis, v_target, cfg: ReleaseConfig, dq_max, backend):
-    """Eq. 20-21: the closest feasible release velocity to ``v_target``."""
-    j_p, j_w = gk.jac_o[:3], gk.jac_o[3:]
-    n = j_p.shape[1]
-    p1, q1 = qp.least_squares(j_p, v_target)
-    p2, q2 = qp.least_squares(j_w, jnp.zeros(3, j_p.dtype), jnp.full(3, cfg.w_angular, j_p.dtype))
-    dq_f, ok = _solve_grasped(p1 + p2 + 2 * cfg.damping * jnp.eye(n, dtype=j_p.dtype), q1 + q2,
-                              basis, -dq_max, dq_max, cfg, backend, rows=j_w,
-                              rows_bound=_spin_bound(cfg, j_p.dtype))
-    return dq_f, j_p @ dq_f, ok
-
-
 def _ballistic_landing(position, velocity, height):
     """(2,) drag-free landing point on the plane z = height (NaN if the flight cannot reach it)."""
     g = projectile.GRAVITY
     disc = velocity[2] ** 2 + 2.0 * g * (position[2] - height)
     t = (velocity[2] + jnp.sqrt(jnp.where(disc >= 0, disc, jnp.nan))) / g
     return position[:2] + velocity[:2] * t
-
-
-def _polish(gk, basis, dq0, target, eta, dq_max, cfg: ReleaseConfig, backend):
-    """Gauss-Newton on the exact landing error in joint-velocity space (beyond the paper).
-
-    Each step linearises the landing point ``l(J_p dq)`` by forward-mode autodiff of the
-    rollout (G = dl_xy/dv) and solves the top-level QP with the landing residual, divided
-    by the flight time (velocity units) and weighted by ``polish_weight``, in place of
-    ``|J_p dq - v_r|^2``: same grasp equality, joint-velocity bounds, spin bound and
-    angular-velocity term, plus a proximal term ``polish_damping |dq - dq_k|^2``. Returns the
-    best ``(dq, J_p dq, error)`` seen (the error is checked at every iterate, so a poor step
-    cannot make the result worse).
-    """
-    j_p, j_w = gk.jac_o[:3], gk.jac_o[3:]
-    p = gk.object_position
-    dtype = dq0.dtype
-    inf = jnp.asarray(jnp.inf, dtype)
-    spin = _spin_bound(cfg, dtype)
-
-    def land_xy(v):
-        land = projectile.landing(p, v, eta, target[2], early_exit=True)
-        xy = jnp.where(land.reached, land.position[:2], 0.0)
-        return xy, (xy, land.reached, land.time)
-
-    def step(carry, _):
-        dq_best, err_best, dq, mu = carry
-        g, (xy, reached, t) = jax.jacfwd(land_xy, has_aux=True)(j_p @ dq)
-        err = jnp.where(reached, jnp.linalg.norm(xy - target[:2]), inf)
-        better = err < err_best
-        dq_best = jnp.where(better, dq, dq_best)
-        err_best = jnp.where(better, err, err_best)
-        scale = 1.0 / jnp.maximum(jnp.where(reached, t, 1.0), 0.05)
-        a = scale * (g @ j_p)
-        b = scale * (g @ (j_p @ dq) + target[:2] - xy)
-        p1, q1 = qp.least_squares(a, b, jnp.full(2, cfg.polish_weight, dtype))
-        p2, q2 = qp.least_squares(j_w, jnp.zeros(3, dtype), jnp.full(3, cfg.w_angular, dtype))
-        p3, q3 = qp.least_squares(jnp.eye(14, dtype=dtype), dq, jnp.full(14, mu, dtype))
-        x, ok = _solve_grasped(p1 + p2 + p3 + 2 * cfg.damping * jnp.eye(14, dtype=dtype),
-                               q1 + q2 + q3, basis, -dq_max, dq_max, cfg, backend, rows=j_w,
-                               rows_bound=spin)
-        use = reached & ok & jnp.all(jnp.isfinite(x))
-        return (dq_best, err_best, jnp.where(use, x, dq_best), mu), None
-
-    mu0 = jnp.asarray(cfg.polish_damping, dtype)
-    (dq_best, err_best, dq_try, _), _ = jax.lax.scan(step, (dq0, inf, dq0, mu0), None,
-                                                    length=cfg.polish_iterations)
-    err_try = _landing_error(p, j_p @ dq_try, eta, target)
-    take = err_try < err_best
-    dq_out = jnp.where(take, dq_try, dq_best)
-    return dq_out, j_p @ dq_out, jnp.minimum(err_try, err_best)
 
 
 class _Model(NamedTuple):
@@ -739,16 +397,6 @@ def _solve_loop(robot, tmap, target, eta, q0, r_des, box_width, cfg, backend):
 _PREPARED: collections.OrderedDict = collections.OrderedDict()
 
 
-def _box_size(box_size) -> tuple[float, float, float]:
-    """(3,) box edges as floats; a scalar means a cube."""
-    arr = np.asarray(box_size, float)
-    if arr.shape == ():
-        arr = np.full(3, float(arr))
-    if arr.shape != (3,) or not np.all(np.isfinite(arr)) or not np.all(arr > 0):
-        raise ValueError(f"box_size: expected 3 positive finite edges (m), got {box_size!r}")
-    return tuple(float(s) for s in arr)
-
-
 def _prepared(robot, tmap, q0, box_size, dtype):
     """``(robot, tmap cast to dtype, q0 as a device array, identity, box width)``, cached per
     object identity.
@@ -773,11 +421,6 @@ def _prepared(robot, tmap, q0, box_size, dtype):
         while len(_PREPARED) > 8:
             _PREPARED.popitem(last=False)
     return out
-
-
-@functools.lru_cache(maxsize=1)
-def _default_robot() -> DualArm:
-    return DualArm.default()
 
 
 def _inputs(robot, tmap, q0, release_orientation, box_size, dtype):

@@ -15,10 +15,12 @@ planner aims (``PlannerConfig.land_on_surface``).
 
 Where the re-plan runs: inside the episode's program, at the 10 Hz boundaries of the loop,
 and only while in standby: the robot commits to the plan when it leaves standby (the paper's
-adaptation, beta and alpha, then absorbs the target's perturbations; a retreat to standby
-plans again). Keeping it inside jit lets whole batches of episodes run as one program
-(``jax.vmap`` on a GPU, ``lax.map`` on a CPU, where each episode skips the work it does not
-need); a host-side re-plan would serialise the episodes.
+adaptation, beta and alpha, then absorbs the target's perturbations), except while it holds
+the box before the stroke and the target no longer approaches the committed intercept (pulled
+back, or past it): then it re-plans at 10 Hz and takes the first OK plan. Keeping it inside
+jit lets whole batches of episodes run as one program (``jax.vmap`` on a GPU, ``lax.map`` on
+a CPU, where each episode skips the work it does not need); a host-side re-plan would
+serialise the episodes.
 
 References:
   M. Bombile, A. Billard, Sec. 6-7 (the controller and its experiments).
@@ -37,7 +39,9 @@ from jaxtoss.flight import projectile
 from jaxtoss.motion import controller as C
 from jaxtoss.motion import estimation as E
 from jaxtoss.planning import planner as P
+from jaxtoss.planning.interception import InterceptConfig
 from jaxtoss.planning.release import ReleaseStatus
+from jaxtoss.planning.robot_motion import MotionEstimateConfig
 from jaxtoss.robot import dual_grasp_kinematics
 from jaxtoss.sim import episodes as EP
 from jaxtoss.sim import scenario as S
@@ -51,7 +55,12 @@ class KinematicConfig:
 
     Attributes:
       controller: ``ControllerConfig``.
-      planner: ``PlannerConfig`` of the re-plans.
+      planner: ``PlannerConfig`` of the re-plans in standby.
+      carry_planner: ``PlannerConfig`` of the re-plans with the box in hand (a lost plan):
+        the robot's path estimate runs at the transport's gain (``ControllerConfig.
+        transport_gain``, 4 1/s), not the reach's slower 1.5, since the box is already held,
+        and intercepts no sooner than 1.2 s ahead (transport, stroke and flight take ~0.9 s:
+        the plan must leave the robot time to get there).
       estimator: ``EstimatorConfig``.
       replan_period: ticks between two re-plans (20: 10 Hz at 200 Hz, the paper's rate).
       replan_lookahead: re-plan every period only while the robot is due to start within
@@ -62,6 +71,8 @@ class KinematicConfig:
 
     controller: C.ControllerConfig = C.ControllerConfig()
     planner: P.PlannerConfig = P.PlannerConfig()
+    carry_planner: P.PlannerConfig = P.PlannerConfig(
+        motion=MotionEstimateConfig(gain=4.0), intercept=InterceptConfig(min_time=1.2))
     estimator: E.EstimatorConfig = E.EstimatorConfig()
     replan_period: int = 20
     replan_lookahead: float = 0.5
@@ -149,9 +160,10 @@ def episode(scenario: S.Scenario, models: Models, key, cfg: KinematicConfig, tra
     robot, setup = models.robot, models.setup
     ccfg = cfg.controller
 
-    def plan_from(est: E.TargetEstimate, q0):
+    def plan_from(est: E.TargetEstimate, q0, start=None, planner=cfg.planner):
         return P.plan_kernel(robot, models.tmap, models.workspace, est.position, est.velocity,
-                             models.eta, q0, models.box_size, models.r_des, cfg.planner)
+                             models.eta, q0, models.box_size, models.r_des, planner,
+                             robot_position=start)
 
     def tray_at(t):
         return S.tray_state(scenario, params, t)[0]
@@ -218,14 +230,23 @@ def episode(scenario: S.Scenario, models: Models, key, cfg: KinematicConfig, tra
         soon = (~c.mplan.ok) | (c.record.plan_time + c.plan.start_time - t
                                 < cfg.replan_lookahead)
         due = soon | (index % cfg.slow_replan_every == 0)
-        usable = waiting & (estimate.status == E.EstimatorStatus.OK) & due
+        # Holding the box before the stroke with the committed intercept lost: re-plan at
+        # 10 Hz (the controller adopts an OK plan; ``ControllerConfig.replan_alpha``).
+        lost = (c.ctrl.phase == C.Phase.TRANSPORT) & (
+            (c.ctrl.alpha < cfg.controller.replan_alpha) | c.ctrl.late)
+        usable = (waiting & due | lost) & (estimate.status == E.EstimatorStatus.OK)
         # Warm start from the last plan's release configuration while it holds the box.
         warm = (c.plan.release.status != ReleaseStatus.BAD_START) & jnp.all(
             jnp.isfinite(c.plan.release.q)) & c.record.ever_planned
         q0 = jnp.where(warm, c.plan.release.q, models.q_grasp)
 
+        # The robot's path starts at the pallet, or where the box is when it is held.
+        start = jnp.where(lost, dual_grasp_kinematics(robot, c.q).object_position,
+                          jnp.asarray(cfg.planner.pick_position, dtype))
+
         def replan(_):
-            new = plan_from(estimate, q0)
+            new = jax.lax.cond(lost, lambda: plan_from(estimate, q0, start, cfg.carry_planner),
+                               lambda: plan_from(estimate, q0, start))
             return new, C.motion_plan(robot, new, setup, ccfg)
 
         plan, mplan = jax.lax.cond(usable, replan, lambda _: (c.plan, c.mplan), None)

@@ -2,7 +2,9 @@
 
 ``simulate(scenario, backend="kinematic", n_episodes=..., key=...)`` draws every episode's
 randomness from ``jax.random.split(key, n_episodes)`` (so episode ``i`` is the same whatever
-the batch size or the method), runs the episodes in batches of ``batch_size`` through one
+the batch size; ``map`` and ``vmap`` agree up to float32 rounding, which can move a discrete
+event such as the release by one tick: measured 5 ms, 6 mm of release position, 1.4 mm of
+landing), runs the episodes in batches of ``batch_size`` through one
 compiled program per configuration, and returns one ``Episodes``. The batch runs as
 ``lax.map`` (one episode after the other, each skipping the work it does not need: the CPU
 default) or ``vmap`` (all in lock-step: the GPU default). A few episodes (``n_trace``) can be
