@@ -48,8 +48,8 @@ from omegaconf import DictConfig, OmegaConf
 from jaxtoss import config as jaxtoss_config
 
 SOLVER_SOURCES = ("jaxtoss/_checks.py", "jaxtoss/_precision.py", "jaxtoss/status.py",
-                  "jaxtoss/resources.py", "jaxtoss/flight/*.py", "jaxtoss/learning/mixture.py",
-                  "jaxtoss/learning/throwing_map.py", "jaxtoss/planning/qp*.py",
+                  "jaxtoss/resources.py", "jaxtoss/flight/*.py", "jaxtoss/learning/*.py",
+                  "jaxtoss/planning/qp*.py",
                   "jaxtoss/planning/release*.py", "jaxtoss/robot/*.py",
                   "assets/throwing_map.npz", "assets/*.urdf", "assets/*.xml")
 """What the labels depend on besides the settings: chunk files are reused only when these
