@@ -387,8 +387,15 @@ def test_trace_box_is_carried_then_flies(run, models):
     t_r, t_l = float(run.release_time[0]), float(run.landing_time[0])
     x_r = np.asarray(run.release_position[0], float)
     v_r = np.asarray(run.release_velocity[0], float)
+    # On the pallet until the grasp (the controller's TRANSPORT phase), at rest.
+    phase = np.asarray(tr.phase[0])
+    grasped = np.cumsum(phase >= Phase.TRANSPORT) > 0
+    assert (~grasped).sum() > 20
+    np.testing.assert_allclose(pos[~grasped], np.broadcast_to(
+        np.asarray(models.setup.box_position, float), ((~grasped).sum(), 3)), atol=1e-6)
     # Carried: the pads' midpoint (float32: 1e-6 m).
-    carried = t < t_r - 1e-6
+    carried = grasped & (t < t_r - 1e-6)
+    assert carried.sum() > 20
     pads = np.asarray(jax.jit(jax.vmap(lambda q: dual_tool_kinematics(models.robot, q)
                                        .position))(tr.q[0][carried]), float)
     np.testing.assert_allclose(pos[carried], pads.mean(axis=1), atol=1e-6)

@@ -81,10 +81,15 @@ def _run(scenario, models, keys, cfg, method, trace):
 
 
 def _object_motion(tr, episodes, models, n_trace, dt):
-    """(K, T, 3) positions and velocities of the box in the traced episodes: carried (the
-    pads' midpoint, velocity by differences) until the release, then its exact flight (Eq. 8)
-    up to the landing, where it stays."""
+    """(K, T, 3) positions and velocities of the box in the traced episodes: on the pallet
+    until the grasp, carried (the pads' midpoint, velocity by differences) until the release,
+    then its exact flight (Eq. 8) up to the landing, where it stays."""
     pos = np.array(tr.object_position, dtype=float)
+    phase = np.asarray(tr.phase)
+    # Before the grasp the box rests on the pallet.
+    held_before = np.cumsum(phase >= C.Phase.TRANSPORT, axis=1) > 0
+    on_pallet = ~held_before
+    pos = np.where(on_pallet[..., None], np.asarray(models.setup.box_position, float), pos)
     vel = np.gradient(pos, dt, axis=1)
     t = np.asarray(tr.time, dtype=float)
     for i in range(n_trace):
