@@ -273,6 +273,10 @@ class Command(NamedTuple):
       phase, status: () int32.
       beta, alpha: () the adaptation factors of this tick.
       release_due: () time left before the release is due (s; inf when unknown).
+      object_position: (3,) the box's centre as held at the measured ``q`` (the pads'
+        midpoint, m).
+      object_velocity: (3,) the velocity ``J_o dq`` the command gives it (m/s): the release
+        velocity at the release tick.
     """
 
     dq: jax.Array
@@ -283,6 +287,8 @@ class Command(NamedTuple):
     beta: jax.Array
     alpha: jax.Array
     release_due: jax.Array
+    object_position: jax.Array
+    object_velocity: jax.Array
 
 
 # --------------------------------------------------------------------------------------------
@@ -565,7 +571,8 @@ def controller_step(state: ControllerState, q, dq, estimate: TargetEstimate, pla
         plan=mp, stroke_index=k.astype(jnp.int32), receding=receding,
         release_time=jnp.where(release, time, state.release_time), late=late)
     return new_state, Command(cmd, release, held & ~placed, new_phase.astype(jnp.int32),
-                              status.astype(jnp.int32), beta, alpha, due)
+                              status.astype(jnp.int32), beta, alpha, due, x_box,
+                              gk.jac_o[:3] @ cmd)
 
 
 def box_grasp_pads(setup: ControllerSetup):

@@ -198,16 +198,15 @@ def episode(scenario: S.Scenario, models: Models, key, cfg: KinematicConfig, tra
         estimate = E.estimate(est, t, cfg.estimator)
         state, cmd = C.controller_step(c.ctrl, c.q, jnp.zeros_like(c.q), estimate, c.mplan, t,
                                        robot, setup, ccfg)
-        gk = dual_grasp_kinematics(robot, c.q)
         r = c.record
         rel = cmd.release & ~r.released
-        v_box = gk.jac_o[:3] @ cmd.dq
+        v_box = cmd.object_velocity  # the kinematics of this tick, from the controller
         left = (c.ctrl.phase == C.Phase.STANDBY) & (state.phase != C.Phase.STANDBY)
         home = (state.phase == C.Phase.DONE) & (c.ctrl.phase != C.Phase.DONE)
         record = _Record(
             released=r.released | rel,
             release_time=jnp.where(rel, t, r.release_time),
-            release_position=jnp.where(rel, gk.object_position, r.release_position),
+            release_position=jnp.where(rel, cmd.object_position, r.release_position),
             release_velocity=jnp.where(rel, v_box, r.release_velocity),
             planned_position=jnp.where(rel, state.plan.release_position, r.planned_position),
             planned_velocity=jnp.where(rel, state.plan.release_velocity, r.planned_velocity),
@@ -216,7 +215,7 @@ def episode(scenario: S.Scenario, models: Models, key, cfg: KinematicConfig, tra
             ever_planned=r.ever_planned, plan_time=r.plan_time)
         out = None
         if trace:
-            out = _Trace(t, c.q, cmd.dq, gk.object_position, tray_at(t), estimate.position,
+            out = _Trace(t, c.q, cmd.dq, cmd.object_position, tray_at(t), estimate.position,
                          cmd.beta, cmd.alpha, cmd.phase)
         return _Carry(c.tick + 1, c.q + dt * cmd.dq, state, est, c.plan, c.mplan, record,
                       key), out
