@@ -7,12 +7,15 @@ shipped model (``ThrowingMap.default()``, or ``--model file.npz``) and times:
   Jacobian (3, 3)), the model closed over (a constant of the compiled program) and passed as
   an argument (a pytree); also the outputs packed into one (12,) array, and ``predict`` alone.
   Median of ``--repeats`` rounds of ``--calls`` calls, in microseconds; compile time apart.
-* batched: ``jit`` of ``predict_and_jacobian`` over ``(B, 3)`` random domain points for B in
-  ``--batches`` (default 1e3 .. 1e6 on a CPU, up to 1e7 on a GPU), queries per second
-  (median of the timed calls), compile time apart.
+* batched: value + Jacobian over ``(B, 3)`` random domain points for B in ``--batches``
+  (default 1e3 .. 1e6 on a CPU, up to 1e7 on a GPU), queries per second (median of the timed
+  calls), compile time apart, for both batched kernels in one table: the vmapped single-point
+  kernel and the matrix-product kernel (``jaxtoss.learning.gmr_products``), with which of the
+  two ``predict_and_jacobian`` takes there and their largest difference.
 
     python experiments/bench_throwing_map.py            # CPU or GPU, whatever jax picks
     python experiments/bench_throwing_map.py --json out.json --x64
+    cd experiments && python bench_throwing_map.py --batches 1e4,1e5,1e6,1e7   # on a GPU
 """
 
 from __future__ import annotations
@@ -76,6 +79,11 @@ def main():
     args = _parse()
     use_x64(args.x64)
     from jaxtoss.learning.throwing_map import ThrowingMap
+    from jaxtoss.learning.throwing_map_model import (
+        _predict_jac_products,
+        _predict_jac_single,
+        _use_products,
+    )
 
     dtype = np.float64 if args.x64 else np.float32
     tm = ThrowingMap.load(args.model) if args.model else ThrowingMap.default()
@@ -109,15 +117,32 @@ def main():
 
     sizes = ([int(float(s)) for s in args.batches.split(",")] if args.batches else
              [10**3, 10**4, 10**5, 10**6] + ([10**7] if gpu else []))
-    batched = jax.jit(lambda x, e: tm.predict_and_jacobian(x, e))
-    print("\nbatched predict_and_jacobian (queries/s, median of timed calls)")
+    # The two batched kernels side by side: the vmapped single-point kernel and the product
+    # kernel (gmr_products); predict_and_jacobian takes the second from PRODUCT_MIN_BATCH
+    # queries on, on accelerators only ("shipped" column).
+    kernels = {"single": jax.jit(lambda x, e: _predict_jac_single(tm, x, e)),
+               "products": jax.jit(lambda x, e: _predict_jac_products(tm, x, e))}
+    print("\nbatched predict_and_jacobian, queries/s (median of timed calls): vmapped "
+          "single-point kernel vs product kernel")
+    print(f"  {'B':>10s} {'single /s':>11s} {'products /s':>11s} {'ratio':>6s} {'single ms':>10s} "
+          f"{'prod. ms':>9s} {'compile s':>13s} {'shipped':>8s} {'max |dv|':>9s} "
+          f"{'max |dJ|/|J|':>12s}")
     for n in sizes:
         xb, eb = _points(tm, n, seed=1, dtype=dtype)
         xb, eb = jax.device_put(xb), jax.device_put(eb)
-        r = _batched(batched, (xb, eb), n, LARGE_REPEATS if n >= LARGE_BATCH else REPEATS)
-        results["batched"].append(r)
-        print(f"  B = {n:>9,d}: {r['queries_per_s']:12.4g} /s   ({r['median_s'] * 1e3:8.3f} ms, "
-              f"compile {r['compile_s']:.2f} s)")
+        row = {"batch": n, "shipped": "products" if _use_products(xb, eb) else "single"}
+        for name, fn in kernels.items():
+            row[name] = _batched(fn, (xb, eb), n, LARGE_REPEATS if n >= LARGE_BATCH else REPEATS)
+        (v0, j0), (v1, j1) = (kernels[k](xb, eb) for k in kernels)
+        row["max_abs_dv"] = float(jnp.max(jnp.abs(v1 - v0)))
+        row["max_rel_dj"] = float(jnp.max(jnp.abs(j1 - j0)) / jnp.max(jnp.abs(j0)))
+        results["batched"].append(row)
+        o, w = row["single"], row["products"]
+        print(f"  {n:>10,d} {o['queries_per_s']:11.4g} {w['queries_per_s']:11.4g} "
+              f"{w['queries_per_s'] / o['queries_per_s']:6.2f} {o['median_s'] * 1e3:10.3f} "
+              f"{w['median_s'] * 1e3:9.3f} {o['compile_s']:6.2f}/{w['compile_s']:<6.2f} "
+              f"{row['shipped']:>8s} {row['max_abs_dv']:9.2e} {row['max_rel_dj']:12.2e}",
+              flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=1)

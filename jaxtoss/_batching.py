@@ -9,6 +9,7 @@ compiles for its shape anyway), ``jax.vmap`` the kernel, and cut and reshape the
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 
@@ -17,7 +18,43 @@ import jax.numpy as jnp
 
 from jaxtoss._checks import bucket_size, is_traced, pad_rows
 
-__all__ = ["batch_shape", "broadcast_apply"]
+__all__ = ["Vmapped", "batch_shape", "broadcast_apply"]
+
+
+def _kernel_key(kernel):
+    """A hashable identity of a kernel (a function, or a ``functools.partial`` of one with
+    hashable arguments, such as frozen settings), or None."""
+    if isinstance(kernel, functools.partial):
+        inner = _kernel_key(kernel.func)
+        key = (inner, kernel.args, tuple(sorted(kernel.keywords.items())))
+    else:
+        key = kernel
+    try:
+        hash(key)
+    except TypeError:
+        return None
+    return key
+
+
+class Vmapped:
+    """``jax.vmap(kernel)`` as a callable that compares equal for equal kernels (the same
+    function with equal hashable partial arguments), so that compiled sharded programs are
+    cached across calls (``jaxtoss.parallel.shard_apply``)."""
+
+    def __init__(self, kernel: Callable):
+        self.kernel = kernel
+        self._key = _kernel_key(kernel)
+
+    def __call__(self, *args):
+        return jax.vmap(self.kernel)(*args)
+
+    def __hash__(self):
+        return hash(self._key) if self._key is not None else id(self)
+
+    def __eq__(self, other):
+        if not isinstance(other, Vmapped):
+            return NotImplemented
+        return self is other or (self._key is not None and self._key == other._key)
 
 
 def batch_shape(args: Sequence, core_ndims: Sequence[int]) -> tuple[int, ...]:
@@ -40,7 +77,7 @@ def batch_shape(args: Sequence, core_ndims: Sequence[int]) -> tuple[int, ...]:
 
 
 def broadcast_apply(kernel: Callable, args: Sequence, core_ndims: Sequence[int],
-                    fills: Sequence | None = None, *, pad: bool = True):
+                    fills: Sequence | None = None, *, pad: bool = True, devices=None):
     """``kernel`` over the broadcast leading dimensions of ``args``.
 
     Args:
@@ -51,6 +88,9 @@ def broadcast_apply(kernel: Callable, args: Sequence, core_ndims: Sequence[int],
       fills: one value per argument for the padding rows (any value the kernel takes without
         trouble); None: zeros.
       pad: pad the flat batch to ``bucket_size`` when not traced.
+      devices: None (the default device), or the devices to split the flat batch over
+        (``jaxtoss.parallel.device_list``: an int, a list; ignored under a caller's trace);
+        the rows equal the single-device ones.
 
     Returns:
       The kernel's output with the batch shape in front of each leaf.
@@ -65,5 +105,10 @@ def broadcast_apply(kernel: Callable, args: Sequence, core_ndims: Sequence[int],
     fills = [0.0] * len(flat) if fills is None else list(fills)
     n_pad = bucket_size(n) if pad and n and not is_traced(*args) else n
     flat = pad_rows(n_pad, *zip(flat, fills, strict=True))
-    out = jax.vmap(kernel)(*flat)
+    if devices is None or is_traced(*args):
+        out = jax.vmap(kernel)(*flat)
+    else:
+        from jaxtoss import parallel  # noqa: PLC0415 (only batch entry points need it)
+
+        out = parallel.shard_apply(Vmapped(kernel), flat, devices=devices)
     return jax.tree.map(lambda o: o[:n].reshape(shape + o.shape[1:]), out)

@@ -98,8 +98,9 @@ def test_dataset_app_writes_and_resumes(tmp_path):
 
 # The pipeline's stages in the order data flows; utilities have no stage (0) and the
 # package's front (``jaxtoss/__init__.py``, the main job) sees everything (99).
-STAGES = {"flight": 1, "learning": 2, "robot": 3, "planning": 4, "motion": 5, "sim": 6}
-UTILITIES = {"status", "_checks", "_precision", "_batching", "resources"}
+STAGES = {"flight": 1, "learning": 2, "robot": 3, "planning": 4, "motion": 5, "sim": 6,
+          "studies": 7}
+UTILITIES = {"status", "_checks", "_precision", "_batching", "resources", "parallel"}
 
 
 def _module_name(path, root):

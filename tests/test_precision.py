@@ -203,8 +203,8 @@ def test_mixture_densities_and_regression(caller):
 def test_throwing_map_predict_and_jacobian(caller, parameterisation):
     dt = _float()
     tm, (x, e) = _map(parameterisation, dt), _targets(dt)
-    # The fused GMR kernel and the chain rule are unrolled elementwise (no dot_general today;
-    # checked so that a product added later is traced at HIGHEST).
+    # One weighted-sum product per query (K x 9), at HIGHEST whatever the caller's setting;
+    # the chain rule is unrolled elementwise.
     assert_highest(tm.predict_and_jacobian, x, e, min_dots=0)
     assert_highest(tm.predict, x, e, min_dots=0)
     assert_highest(tm.query, x, e, min_dots=0)

@@ -9,9 +9,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxtoss._precision import dot_precisions
 from jaxtoss.flight import projectile, shooting
 from jaxtoss.learning import mixture
 from jaxtoss.learning import throwing_map as T
+from jaxtoss.learning import throwing_map_model as TM
 from jaxtoss.resources import asset_path
 
 CONE = 5 * math.pi / 12
@@ -154,6 +156,103 @@ def test_fused_gmr_kernel_equals_mixture(tiny):
     v, j = jax.vmap(lambda z: T._gmr_value_jac(tiny.gmr, z))(jnp.asarray(z))
     np.testing.assert_allclose(v, v_ref, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(j, j_ref, rtol=1e-4, atol=1e-4)
+
+
+def _far_points():
+    """Out-of-domain queries: far, behind, too close, too far, too steep, below, extreme."""
+    return np.array([[100.0, 0, 0], [-1, 0, 0], [0.01, 0, 0], [3, 0, 0], [0.3, 0, 1.5],
+                     [0, 0, -2.0], [1e4, 1e4, 1e4]], np.float32)
+
+
+def test_product_kernel_float32_accuracy_against_float64(shipped):
+    """The batched product kernel (gmr_products) in float32 against the single-point kernel in
+    float64, on 2048 domain points. Tolerances (float32): velocity 1e-5 m/s, Jacobian 1e-5 of
+    each point's largest entry (measured 1.4e-6 m/s and 3.7e-6; the single-point kernel in
+    float32: 1.4e-6 and 1.8e-6)."""
+    x, e = domain_points(2048, seed=21)
+    assert len(x) >= TM.PRODUCT_MIN_BATCH
+    with jax.enable_x64(True):
+        tm64 = shipped.astype(jnp.float64)
+        v64, j64 = (np.asarray(a) for a in TM._predict_jac_single(
+            tm64, jnp.asarray(x, jnp.float64), jnp.asarray(e, jnp.float64)))
+        # In float64 both kernels agree to round-off.
+        v, j = TM._predict_jac_products(tm64, x.astype(np.float64), e.astype(np.float64))
+        np.testing.assert_allclose(v, v64, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(j, j64, rtol=1e-10, atol=1e-10 * np.abs(j64).max())
+    tm32 = shipped.astype(jnp.float32)
+    v, j = (np.asarray(a, np.float64) for a in TM._predict_jac_products(tm32, x, e))
+    assert np.abs(v - v64).max() <= 1e-5
+    assert np.max(np.abs(j - j64).max((1, 2)) / np.abs(j64).max((1, 2))) <= 1e-5
+
+
+@pytest.mark.parametrize("parameterisation", T.PARAMETERISATIONS)
+def test_product_kernel_equals_single_point_kernel(parameterisation, x64):
+    """Every parameterisation, broadcast leading shapes, value-only and with the Jacobian,
+    in and out of the domain: the product path equals the vmapped single-point one."""
+    tm = random_map(parameterisation, k=7, seed=3)
+    x, _ = domain_points(8 * TM.PRODUCT_MIN_BATCH - 6, seed=22)
+    x = np.concatenate([x, _far_points()[:-1]]).reshape(8, -1, 3).astype(np.float64)
+    e = np.linspace(0.0, 0.3, x.shape[1])  # (n,), broadcast against x (8, n, 3)
+    v0, j0 = TM._predict_jac_single(tm, jnp.asarray(x), jnp.asarray(e))
+    v, j = TM._predict_jac_products(tm, jnp.asarray(x), jnp.asarray(e))
+    assert v.shape == (8, x.shape[1], 3) and j.shape == (8, x.shape[1], 3, 3)
+    np.testing.assert_allclose(v, v0, rtol=1e-10, atol=1e-10)
+    # (NaN where the single-point kernel has NaN: straight down, r = 0, for "planar"; same place.)
+    np.testing.assert_allclose(j, j0, rtol=1e-9, atol=1e-9 * np.nanmax(np.abs(j0)))
+    vp = jax.jit(TM._over_queries_products, static_argnums=3)(tm, jnp.asarray(x),
+                                                               jnp.asarray(e), False)
+    vs = TM._over_queries(T._predict_one, tm, jnp.asarray(x), jnp.broadcast_to(e, x.shape[:-1]))
+    np.testing.assert_allclose(vp, vs, rtol=1e-10, atol=1e-10)
+
+
+def test_product_kernel_out_of_domain_like_single_point(shipped):
+    """Out of the domain (float32): the same finite extrapolations, and NaN exactly where the
+    single-point kernel gives NaN (an extreme point; the eager fronts raise there, ``query``
+    gives inf)."""
+    x, e = domain_points(TM.PRODUCT_MIN_BATCH, seed=23)
+    far = _far_points()
+    x, e = np.concatenate([x, far]), np.concatenate([e, np.full(len(far), 0.1, np.float32)])
+    v0, j0 = (np.asarray(a) for a in TM._predict_jac_single(shipped, x, e))
+    v, j = (np.asarray(a) for a in TM._predict_jac_products(shipped, x, e))
+    np.testing.assert_array_equal(np.isnan(v), np.isnan(v0))
+    np.testing.assert_array_equal(np.isnan(j), np.isnan(j0))
+    ok = np.isfinite(v0).all(-1)
+    assert ok[:-1].all()
+    # In the domain as in the float64 test; far out (100 m) both float32 kernels are 1e-5
+    # relative off float64 (7.6e-4 m/s), so there 1e-4 relative.
+    n = len(x) - len(far)
+    np.testing.assert_allclose(v[:n], v0[:n], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(v[ok], v0[ok], rtol=1e-4, atol=1e-5)
+    scale = np.abs(j0[ok]).max((1, 2), keepdims=True)
+    np.testing.assert_array_less(np.abs(j[ok] - j0[ok]) / scale, 1e-4)
+
+
+def test_product_kernel_dispatch_and_precision(monkeypatch):
+    """On an accelerator, from PRODUCT_MIN_BATCH queries on, the product kernel runs
+    (coefficients and the batch's product), below it and on the CPU the single-point kernel
+    (one (K,) x (K, 9) product per query); every product traced at HIGHEST, also under a
+    caller's default precision."""
+    from jax import lax
+
+    tm = random_map("similarity", k=5, seed=4)
+    x, e = domain_points(TM.PRODUCT_MIN_BATCH, seed=24)
+
+    def precisions(n):
+        with jax.default_matmul_precision("default"):
+            return dot_precisions(jax.make_jaxpr(tm.predict_and_jacobian)(x[:n], e[:n]))
+
+    on_cpu = precisions(TM.PRODUCT_MIN_BATCH)
+    # The choice is made when tracing: clear the trace caches around the pretend backend.
+    monkeypatch.setattr(TM.jax, "default_backend", lambda: "gpu")
+    jax.clear_caches()
+    try:
+        single, batched = precisions(TM.PRODUCT_MIN_BATCH - 1), precisions(TM.PRODUCT_MIN_BATCH)
+    finally:
+        monkeypatch.undo()
+        jax.clear_caches()
+    assert len(single) == len(on_cpu) == 1 and len(batched) >= 3
+    assert all(p == (lax.Precision.HIGHEST, lax.Precision.HIGHEST)
+               for p in single + batched + on_cpu)
 
 
 # ---- jit, vmap, dtypes ----------------------------------------------------------------------

@@ -242,7 +242,8 @@ def read_part(path: str | os.PathLike, *, eta: float, tag: str,
 
 def solve_part(positions, eta: float, *, config: ShootingConfig | None = None,
                chunk_size: int = CHUNK_SIZE,
-               progress: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
+               progress: Callable[[int], None] | None = None,
+               devices=None) -> dict[str, np.ndarray]:
     """Minimum-speed solutions of all positions for one eta, ``chunk_size`` per call.
 
     Args:
@@ -251,6 +252,7 @@ def solve_part(positions, eta: float, *, config: ShootingConfig | None = None,
       config: the solver's settings; None: ``ShootingConfig()``.
       chunk_size: points per ``min_speed_release`` call.
       progress: called with the number of positions solved after every chunk.
+      devices: split each chunk over these devices (``min_speed_release``).
 
     Returns:
       The ``FIELDS`` arrays (numpy), leading dimension N.
@@ -263,7 +265,8 @@ def solve_part(positions, eta: float, *, config: ShootingConfig | None = None,
     parts = {k: [] for k in FIELDS}
     for s in range(0, n, chunk):
         x = positions[s:s + chunk]
-        res = min_speed_release(x, np.full(len(x), eta, positions.dtype), config=config)
+        res = min_speed_release(x, np.full(len(x), eta, positions.dtype), config=config,
+                                devices=devices)
         for k in FIELDS:
             parts[k].append(np.asarray(getattr(res, k)))
         if progress is not None:

@@ -423,7 +423,8 @@ def _verify(r, z, speed, theta, eta, valid, ok, cfg):
     return ok & jnp.isfinite(speed), t, err
 
 
-def min_speed_release(relative_landing, eta, *, config: ShootingConfig = ShootingConfig()):
+def min_speed_release(relative_landing, eta, *, config: ShootingConfig = ShootingConfig(),
+                      devices=None):
     """Exact least-speed release velocity under quadratic drag (Newton on the envelope).
 
     Broadcasts over leading batch dimensions.
@@ -432,6 +433,9 @@ def min_speed_release(relative_landing, eta, *, config: ShootingConfig = Shootin
       relative_landing: (..., 3) landing point minus release point (m).
       eta: (...,) drag parameter (1/m), >= 0.
       config: ``ShootingConfig`` (static: one compilation per config).
+      devices: split the batch over these devices (``jaxtoss.parallel.device_list``: None
+        is the default device alone, an int the first that many local devices); the results
+        equal the single-device ones.
 
     Returns:
       ``ShootingResult`` with the batch shape of the broadcast inputs. ``converged`` is False
@@ -444,7 +448,7 @@ def min_speed_release(relative_landing, eta, *, config: ShootingConfig = Shootin
     """
     x, eta = _prepare(relative_landing, eta)
     kernel = functools.partial(_min_speed_kernel, config=config)
-    return broadcast_apply(kernel, (x, eta), (1, 0), fills=(_PAD_POINT, 0.0))
+    return broadcast_apply(kernel, (x, eta), (1, 0), fills=(_PAD_POINT, 0.0), devices=devices)
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
@@ -520,7 +524,8 @@ def _newton_envelope(r, z, eta, cfg: ShootingConfig):
     return p[0], p[1], ok & done, it
 
 
-def two_stage_release(relative_landing, eta, *, config: TwoStageConfig = TwoStageConfig()):
+def two_stage_release(relative_landing, eta, *, config: TwoStageConfig = TwoStageConfig(),
+                      devices=None):
     """The paper's two-stage shooting (Sec. 4.1.2), batched: the documented baseline.
 
     Broadcasts over leading batch dimensions.
@@ -534,13 +539,14 @@ def two_stage_release(relative_landing, eta, *, config: TwoStageConfig = TwoStag
       relative_landing: (..., 3) landing point minus release point (m).
       eta: (...,) drag parameter (1/m).
       config: ``TwoStageConfig`` (static).
+      devices: as in ``min_speed_release``.
 
     Returns:
       ``ShootingResult``.
     """
     x, eta = _prepare(relative_landing, eta)
     kernel = functools.partial(_two_stage_kernel, config=config)
-    return broadcast_apply(kernel, (x, eta), (1, 0), fills=(_PAD_POINT, 0.0))
+    return broadcast_apply(kernel, (x, eta), (1, 0), fills=(_PAD_POINT, 0.0), devices=devices)
 
 
 @functools.partial(jax.jit, static_argnames=("config",))

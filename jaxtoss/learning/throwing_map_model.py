@@ -26,6 +26,12 @@ Conventions (``docs/conventions.md``): the queries (``predict``, ``jacobian``,
 through ``jaxtoss._batching.broadcast_apply`` over single-point kernels. Where a query does not
 exist (non-finite input to ``query``), the value is ``inf``, never NaN; the flag says so.
 
+Two GMR kernels, one result (tests compare them with each other and with float64): the
+single-point ``_gmr_sums`` (one query's latency; what a caller's ``vmap`` batches), and, for
+``PRODUCT_MIN_BATCH`` queries or more on an accelerator, ``jaxtoss.learning.gmr_products``
+(the sums of all queries as one matrix product; the coordinate changes vmapped). Out of the
+domain both give the same extrapolations; ``query`` is single-point always.
+
 References:
   M. Bombile, A. Billard, "Bimanual dynamic grabbing and tossing of objects onto a moving
   target", Sec. 4.1 (Eq. 9-11), Eq. 43 (eta-parameterised GMR), Appendix 9.1 (Eq. 44-51).
@@ -43,12 +49,14 @@ import pathlib
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
-from jaxtoss._batching import broadcast_apply
+from jaxtoss._batching import batch_shape, broadcast_apply
 from jaxtoss._checks import check_array, is_traced
 from jaxtoss._precision import highest_precision
 from jaxtoss.flight.projectile import GRAVITY
-from jaxtoss.learning import mixture
+from jaxtoss.learning import gmr_products, mixture
+from jaxtoss.learning.gmr_products import MIN_LOG_WEIGHT as _MIN_LOG_WEIGHT
 from jaxtoss.learning.throwing_features import (
     _N_IN,
     _N_OUT,
@@ -58,19 +66,20 @@ from jaxtoss.learning.throwing_features import (
     _check_parameterisation,
     _decode_one,
     _features_one,
-    _polar,
     _safe_sqrt,
 )
 from jaxtoss.resources import read_npz, write_npz
 
-__all__ = ["DOMAIN_TOL", "ThrowingMap"]
+__all__ = ["DOMAIN_TOL", "PRODUCT_MIN_BATCH", "ThrowingMap"]
 
 DOMAIN_TOL = 1e-6
 """Relative tolerance of the domain checks (eta, reach, cone)."""
 
-_MIN_LOG_WEIGHT = -80.0
-"""Floor of a component's log-weight relative to the largest log-normaliser in the fused GMR
-sums: a query far from every component (out of domain) stays finite instead of 0 / 0."""
+PRODUCT_MIN_BATCH = 64
+"""On an accelerator (any backend but the CPU), flat batches of at least this many queries go
+through the matrix-product kernel (``jaxtoss.learning.gmr_products``); smaller ones, and every
+batch on the CPU (where the vmapped single-point kernel measured as fast or faster, 1e3-1e6),
+through the vmapped single-point kernel. Measurements: ``docs/throwing_map.md``."""
 
 _FORMAT = "jaxtoss.throwing_map"  # the file format's name (kept when the module moved)
 _VERSION = 1
@@ -380,9 +389,11 @@ def _gmr_sums(g: mixture.GMRModel, x, with_jacobian: bool):
     """Normalised sums over the components at one point x (D_in,) for Eq. 9 and Eq. 44-51.
 
     Written for single-query latency: the small contractions are unrolled (elementwise), the
-    softmax of Eq. 46 is folded into *one* weighted reduction over the K components of
-    ``[1, mu^k, g^k, mu^k (g^k)^T + S^k]``; XLA:CPU then runs a handful of kernels instead of
-    dozens (checked against ``mixture.regress_with_jacobian`` in the tests).
+    softmax of Eq. 46 is folded into *one* weighted sum over the K components of
+    ``[1, mu^k, g^k, mu^k (g^k)^T + S^k]``, a (K,) x (K, 9) product at HIGHEST precision
+    (one XLA:CPU kernel where a reduction takes two; under a caller's vmap it becomes a
+    batched product, several times faster there than the reduction on a CPU). Checked against
+    ``mixture.regress_with_jacobian`` in the tests.
     """
     xc = x - g.center
     whiten = g.inputs.whiten  # (K, D_in, D_in)
@@ -398,7 +409,7 @@ def _gmr_sums(g: mixture.GMRModel, x, with_jacobian: bool):
     # max, which would cost two more reductions; the floor keeps a query far from every
     # component (out of domain) finite instead of 0 / 0.
     w = jnp.exp(jnp.maximum(logit - jnp.max(g.inputs.log_norm), _MIN_LOG_WEIGHT))
-    sums = jnp.sum(w[:, None] * jnp.concatenate(cols, axis=-1), axis=0)
+    sums = jnp.dot(w, jnp.concatenate(cols, axis=-1), precision=lax.Precision.HIGHEST)
     return sums[1:] / sums[0]
 
 
@@ -413,21 +424,48 @@ def _gmr_value_jac(g: mixture.GMRModel, x):
     return value, jac
 
 
+def _gmr_input(tm: ThrowingMap, x, eta):
+    """x: (3,), eta: () -> (D_in,) standardised GMR input."""
+    if tm.parameterisation == "similarity":
+        rho, _, alpha, _ = _polar_fused(x)
+        f = jnp.stack([alpha, eta * rho])
+    else:
+        f = _features_one(tm.parameterisation, x, eta)
+    return (f - tm.in_loc) / tm.in_scale
+
+
+def _polar_fused(x):
+    """``(rho, r, alpha, phi)`` of ``_polar``, the same values, from one square root and one
+    arctangent of stacked operands: fewer XLA:CPU kernels than four scalar ops."""
+    r2 = x[0] ** 2 + x[1] ** 2
+    r, rho = _safe_sqrt(jnp.stack([r2, r2 + x[2] ** 2]))
+    alpha, phi = jnp.arctan2(jnp.stack([x[2], x[1]]), jnp.stack([r, x[0]]))
+    return rho, r, alpha, phi
+
+
+def _decode(tm: ThrowingMap, x, y):
+    """x: (3,), y: (D_out,) standardised GMR output -> (3,) release velocity."""
+    return _decode_one(tm.parameterisation, x, y * tm.out_scale + tm.out_loc)
+
+
 @highest_precision
 def _predict_one(tm: ThrowingMap, x, eta):
-    p = tm.parameterisation
-    z = (_features_one(p, x, eta) - tm.in_loc) / tm.in_scale
-    y = _gmr_sums(tm.gmr, z, False) * tm.out_scale + tm.out_loc
-    return _decode_one(p, x, y)
+    return _decode(tm, x, _gmr_sums(tm.gmr, _gmr_input(tm, x, eta), False))
 
 
 @highest_precision
 def _predict_jac_one(tm: ThrowingMap, x, eta):
+    return _chain(tm, x, eta, *_gmr_value_jac(tm.gmr, _gmr_input(tm, x, eta)))
+
+
+@highest_precision
+def _chain(tm: ThrowingMap, x, eta, y, jy):
+    """``(v (3,), dv/dx (3, 3))`` from the standardised GMR value y (D_out,) and Jacobian jy
+    (D_out, D_in) at ``_gmr_input(tm, x, eta)``: the coordinate changes' chain rule."""
     p = tm.parameterisation
     if p == "similarity":
-        return _predict_jac_similarity(tm, x, eta)
-    f, jf = _value_and_jacfwd(lambda x: _features_one(p, x, eta), x)
-    y, jy = _gmr_value_jac(tm.gmr, (f - tm.in_loc) / tm.in_scale)
+        return _chain_similarity(tm, x, eta, y, jy)
+    jf = jax.jacfwd(lambda x: _features_one(p, x, eta))(x)
     y = y * tm.out_scale + tm.out_loc
     jy = jy * (tm.out_scale[:, None] / tm.in_scale[None, :])
     v, jdx = _value_and_jacfwd(lambda x: _decode_one(p, x, y), x)
@@ -436,8 +474,8 @@ def _predict_jac_one(tm: ThrowingMap, x, eta):
 
 
 @highest_precision
-def _predict_jac_similarity(tm: ThrowingMap, x, eta):
-    """``_predict_jac_one`` for "similarity" with the coordinate Jacobians written out.
+def _chain_similarity(tm: ThrowingMap, x, eta, y, jy):
+    """``_chain`` for "similarity" with the coordinate Jacobians written out.
 
     Same values as the generic path (autodiff of the coordinate changes; a test compares them),
     in fewer XLA kernels. With ``rho = |x|``, ``r = |(x, y)|``, ``alpha = atan2(z, r)``,
@@ -447,25 +485,28 @@ def _predict_jac_similarity(tm: ThrowingMap, x, eta):
         dv = d dS + S d_theta dtheta + S d_phi dphi,
         dS = S ((e_rho + e_z) / (2 (rho + z)) + du / 2),  dtheta = dalpha / 2 + ddelta.
     """
-    rho, r, z, alpha, phi = _polar(x)
-    s = eta * rho
-    y, jy = _gmr_value_jac(tm.gmr, (jnp.stack([alpha, s]) - tm.in_loc) / tm.in_scale)
+    rho, r, alpha, phi = _polar_fused(x)
+    z = x[2]
     u, delta = y * tm.out_scale + tm.out_loc
     jy = jy * (tm.out_scale[:, None] / tm.in_scale[None, :])  # d(u, delta) / d(alpha, s)
-    rho2 = rho * rho
-    e_rho = x / rho
-    d_alpha = jnp.stack([-z * x[0] / (r * rho2), -z * x[1] / (r * rho2), r / rho2])
+    rho2, r2 = rho * rho, r * r
+    rz = jnp.maximum(rho + z, _TINY)
+    # The reciprocals as one op on stacked operands (fewer XLA:CPU kernels than five
+    # divisions; the same values to an ulp).
+    inv = 1.0 / jnp.stack([rho, r * rho2, rho2, r2, rz])
+    e_rho = x * inv[0]
+    d_alpha = jnp.stack([-z * x[0] * inv[1], -z * x[1] * inv[1], r * inv[2]])
+    d_phi = jnp.stack([-x[1] * inv[3], x[0] * inv[3], jnp.zeros_like(z)])
     d_s = eta * e_rho
     d_u = jy[0, 0] * d_alpha + jy[0, 1] * d_s
     d_delta = jy[1, 0] * d_alpha + jy[1, 1] * d_s
-    r2 = r * r
-    d_phi = jnp.stack([-x[1] / r2, x[0] / r2, jnp.zeros_like(r)])
-    rz = jnp.maximum(rho + z, _TINY)
     speed = _safe_sqrt(GRAVITY * rz) * jnp.exp(0.5 * u)
-    d_speed = speed * (0.5 * (e_rho + jnp.array([0.0, 0.0, 1.0], x.dtype)) / rz + 0.5 * d_u)
+    d_speed = speed * (0.5 * (e_rho + jnp.array([0.0, 0.0, 1.0], x.dtype)) * inv[4] + 0.5 * d_u)
     theta = 0.25 * math.pi + 0.5 * alpha + delta
     d_theta = 0.5 * d_alpha + d_delta
-    ct, st, cp, sp = jnp.cos(theta), jnp.sin(theta), jnp.cos(phi), jnp.sin(phi)
+    # cos and sin of theta and phi from one cosine (sin a = cos(a - pi/2): the same to an ulp
+    # of pi/2, absolute, in these unit vectors).
+    ct, st, cp, sp = jnp.cos(jnp.stack([theta, theta - 0.5 * math.pi, phi, phi - 0.5 * math.pi]))
     direction = jnp.stack([ct * cp, ct * sp, st])
     dir_theta = jnp.stack([-st * cp, -st * sp, ct])
     dir_phi = jnp.stack([-ct * sp, ct * cp, jnp.zeros_like(ct)])
@@ -496,17 +537,56 @@ def _over_queries(kernel, tm: ThrowingMap, x, eta):
     map cast to the queries' precision (never below its own)."""
     tm = _cast(tm, jnp.result_type(tm.dtype, x.dtype))
     args = (x.astype(tm.dtype), eta.astype(tm.dtype))
+    if x.shape == (3,) and eta.shape == ():
+        return kernel(tm, *args)  # one query: no vmap of one (fewer XLA:CPU kernels)
     return broadcast_apply(functools.partial(kernel, tm), args, (1, 0))
+
+
+def _use_products(x, eta) -> bool:
+    """Whether a batch takes the product kernel (``PRODUCT_MIN_BATCH``; not on the CPU)."""
+    return (jax.default_backend() != "cpu"
+            and math.prod(batch_shape((x, eta), (1, 0))) >= PRODUCT_MIN_BATCH)
+
+
+def _over_queries_products(tm: ThrowingMap, x, eta, with_jacobian: bool):
+    """The batched path: inputs per query (vmapped), the GMR sums of all queries as one matrix
+    product (``gmr_products``), the chain rule per query (vmapped)."""
+    tm = _cast(tm, jnp.result_type(tm.dtype, x.dtype))
+    x, eta = x.astype(tm.dtype), eta.astype(tm.dtype)
+    z = broadcast_apply(functools.partial(_gmr_input, tm), (x, eta), (1, 0))
+    flat = z.reshape(-1, z.shape[-1])
+    if not with_jacobian:
+        y = gmr_products.value(tm.gmr, flat).reshape(z.shape[:-1] + (-1,))
+        return broadcast_apply(functools.partial(_decode, tm), (x, y), (1, 1))
+    y, jy = gmr_products.value_and_jacobian(tm.gmr, flat)
+    y, jy = y.reshape(z.shape[:-1] + y.shape[1:]), jy.reshape(z.shape[:-1] + jy.shape[1:])
+    return broadcast_apply(functools.partial(_chain, tm), (x, eta, y, jy), (1, 0, 1, 2))
 
 
 @jax.jit
 def _predict(tm, x, eta):
+    if _use_products(x, eta):
+        return _over_queries_products(tm, x, eta, False)
     return _over_queries(_predict_one, tm, x, eta)
 
 
 @jax.jit
 def _predict_jac(tm, x, eta):
+    if _use_products(x, eta):
+        return _over_queries_products(tm, x, eta, True)
     return _over_queries(_predict_jac_one, tm, x, eta)
+
+
+@jax.jit
+def _predict_jac_single(tm, x, eta):
+    """``_predict_jac`` through the vmapped single-point kernel (tests, benchmarks)."""
+    return _over_queries(_predict_jac_one, tm, x, eta)
+
+
+@jax.jit
+def _predict_jac_products(tm, x, eta):
+    """``_predict_jac`` through the product kernel at any size and backend (tests, benchmarks)."""
+    return _over_queries_products(tm, x, eta, True)
 
 
 @jax.jit

@@ -1,0 +1,71 @@
+"""Worker of tests/test_parallel.py, run in a fresh interpreter (the host device count and
+jax.distributed must be set before JAX starts).
+
+    python tests/_parallel_worker.py devices OUT.npz         # 4 forced CPU devices: sharded
+                                                             # and unsharded results
+    python tests/_parallel_worker.py process OUT.npz         # one process of a jax.distributed
+                                                             # job (JAXTOSS_* environment)
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+
+def _points(n=37):
+    rng = np.random.default_rng(0)
+    x = rng.uniform([0.5, -0.6, -0.3], [2.2, 0.6, 0.6], (n, 3)).astype(np.float32)
+    x[5] = (0.0, 0.0, 1.0)  # straight above: not converged, on whatever device
+    eta = rng.uniform(0.0, 0.12, n).astype(np.float32)
+    return x, eta
+
+
+def _fields(prefix, res):
+    return {f"{prefix}_{k}": np.asarray(v) for k, v in res._asdict().items()}
+
+
+def devices(out):
+    import jax
+
+    from jaxtoss import parallel
+    from jaxtoss.flight import shooting
+
+    assert len(jax.local_devices()) == 4, jax.local_devices()
+    x, eta = _points()
+    arrays = {}
+    arrays.update(_fields("one", shooting.min_speed_release(x, eta)))
+    arrays.update(_fields("four", shooting.min_speed_release(x, eta, devices=4)))
+    arrays.update(_fields("three", shooting.min_speed_release(x, eta, devices=3)))
+    arrays.update(_fields("two_stage_one", shooting.two_stage_release(x[:9], eta[:9])))
+    arrays.update(_fields("two_stage_four",
+                          shooting.two_stage_release(x[:9], eta[:9], devices=4)))
+    # shard_apply's own contract: padding, a replicated argument, an odd batch.
+    fn = _scaled_sum
+    a = np.arange(10.0, dtype=np.float32).reshape(5, 2)
+    arrays["apply"] = np.asarray(parallel.shard_apply(fn, (a,), (np.float32(3.0),), devices=4))
+    np.savez(out, **arrays)
+
+
+def _scaled_sum(scale, a):
+    return scale * a.sum(axis=1)
+
+
+def process(out):
+    from jaxtoss import parallel
+
+    assert parallel.initialize_distributed()
+    import jax
+
+    from jaxtoss.flight import shooting
+
+    x, eta = _points()
+    rows = parallel.process_slice(len(x))
+    res = shooting.min_speed_release(x[rows], eta[rows])
+    np.savez(out, index=jax.process_index(), count=jax.process_count(), start=rows.start,
+             stop=rows.stop, **_fields("part", res))
+
+
+if __name__ == "__main__":
+    {"devices": devices, "process": process}[sys.argv[1]](sys.argv[2])

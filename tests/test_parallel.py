@@ -1,0 +1,124 @@
+"""jaxtoss.parallel: batches split over devices and processes equal the single-device results.
+
+Flags (converged) are equal exactly; floats to float32 rounding (1e-6, relative and in m or
+m/s); iteration counts within one: XLA:CPU vectorises a loop over 10 rows and one over 64
+differently (e.g. where it fuses a multiply-add), so a shard can differ from the whole batch
+in the last bit, and a Newton stop test at round-off level can then take one more step (2 of
+2,000 points in ``experiments/bench_parallel.py``).
+
+The device count of the CPU backend is fixed when JAX starts, so the sharded runs happen in a
+fresh interpreter (``tests/_parallel_worker.py``) with
+``XLA_FLAGS=--xla_force_host_platform_device_count=4``; the multi-process path runs two
+processes of one ``jax.distributed`` job on this host, as a multi-node job would.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import socket
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from jaxtoss import parallel
+
+WORKER = pathlib.Path(__file__).with_name("_parallel_worker.py")
+FIELDS = ("velocity", "speed", "angle", "flight_time", "converged", "landing_error",
+          "iterations")
+EXACT = ("converged",)
+
+
+def _same(got, want, field):
+    if field == "iterations":
+        assert np.max(np.abs(got.astype(int) - want.astype(int))) <= 1, field
+    elif field in EXACT:
+        np.testing.assert_array_equal(got, want, err_msg=field)
+    else:  # inf where not reached, equal there too
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6, err_msg=field)
+
+
+def _run(*args, env=None, timeout=300):
+    full = dict(os.environ, JAX_PLATFORMS="cpu", **(env or {}))
+    return subprocess.Popen([sys.executable, str(WORKER), *args], env=full,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _wait(proc, timeout=300):
+    out, _ = proc.communicate(timeout=timeout)
+    assert proc.returncode == 0, out
+
+
+@pytest.fixture(scope="module")
+def sharded(tmp_path_factory):
+    out = tmp_path_factory.mktemp("parallel") / "devices.npz"
+    _wait(_run("devices", str(out),
+               env={"XLA_FLAGS": "--xla_force_host_platform_device_count=4"}))
+    return dict(np.load(out))
+
+
+@pytest.mark.parametrize("devices", ["four", "three"])
+def test_sharded_shooting_equals_one_device(sharded, devices):
+    for f in FIELDS:
+        _same(sharded[f"{devices}_{f}"], sharded[f"one_{f}"], f)
+    # The batch really holds solved points and the bad row.
+    assert sharded["one_converged"].sum() > 20
+    assert not sharded["one_converged"][5]
+
+
+def test_sharded_two_stage_equals_one_device(sharded):
+    for f in FIELDS:
+        _same(sharded[f"two_stage_four_{f}"], sharded[f"two_stage_one_{f}"], f)
+
+
+def test_shard_apply_pads_and_replicates(sharded):
+    a = np.arange(10.0).reshape(5, 2)
+    np.testing.assert_array_equal(sharded["apply"], 3.0 * a.sum(axis=1))
+
+
+def test_two_processes_of_one_job_merge_to_the_single_process_result(tmp_path, sharded):
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        port = s.getsockname()[1]
+    procs = [_run("process", str(tmp_path / f"p{i}.npz"), env={
+        "JAXTOSS_COORDINATOR": f"localhost:{port}", "JAXTOSS_NUM_PROCESSES": "2",
+        "JAXTOSS_PROCESS_ID": str(i)}) for i in range(2)]
+    for p in procs:
+        _wait(p)
+    parts = [dict(np.load(tmp_path / f"p{i}.npz")) for i in range(2)]
+    assert [int(p["index"]) for p in parts] == [0, 1]
+    assert all(int(p["count"]) == 2 for p in parts)
+    assert int(parts[0]["stop"]) == int(parts[1]["start"])
+    merged = parallel.merge_shards([{f: p[f"part_{f}"] for f in FIELDS} for p in parts])
+    for f in FIELDS:
+        _same(merged[f], sharded[f"one_{f}"], f)
+
+
+def test_process_slices_partition_the_batch():
+    for n in (0, 1, 7, 10, 33):
+        for k in (1, 2, 3, 8):
+            rows = [parallel.process_slice(n, i, k) for i in range(k)]
+            covered = np.concatenate([np.arange(n)[r] for r in rows])
+            np.testing.assert_array_equal(covered, np.arange(n))
+            sizes = [r.stop - r.start for r in rows]
+            assert max(sizes) - min(sizes) <= 1
+
+
+def test_bad_arguments_are_refused():
+    with pytest.raises(ValueError, match="devices"):
+        parallel.device_list(0)
+    with pytest.raises(ValueError, match="devices"):
+        parallel.device_list(10_000)
+    with pytest.raises(ValueError, match="devices"):
+        parallel.device_list([])
+    with pytest.raises(ValueError, match="leading size"):
+        parallel.shard_apply(lambda a, b: a, (np.zeros(3), np.zeros(4)))
+    with pytest.raises(ValueError, match="batched"):
+        parallel.shard_apply(lambda: 0, ())
+    with pytest.raises(ValueError, match="process_slice"):
+        parallel.process_slice(5, 2, 2)
+    with pytest.raises(ValueError, match="num_processes"):
+        parallel.initialize_distributed("localhost:1")
+    assert parallel.initialize_distributed() is False  # one process: nothing to start
