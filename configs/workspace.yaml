@@ -13,6 +13,11 @@ defaults:
   - mixture: default          # jaxtoss.learning.mixture.EMConfig of the fit
   - _self_
 
+mode: workspace               # workspace | reach_bound (rebuild assets/reach_bound.npz)
+reach_spins: [0.1, 1.0]       # rad/s: one reach table per spin bound (mode=reach_bound)
+reach_seed: 0                 # of the configurations' keys, jax.random.key(reach_seed + i)
+reach_check: 3000             # fresh configurations of the coverage check
+reach_out: assets/reach_bound.npz
 n: 100000                     # sampled positions (the paper: 1e5); the first n are the same for any n
 seed: 0                       # of the sampling key, jax.random.key(seed)
 split_seed: 0                 # of the held-out split's key

@@ -24,12 +24,19 @@ Steps (configuration: ``configs/workspace.yaml``; every library setting comes fr
 6. The model (configuration, timings and metrics in its ``info``) to ``out_dir/model_name``,
    also to ``copy_model_to`` when set; ``metrics.json`` beside it.
 
-Usage: ``python experiments/make_workspace.py n=4000 workspace.chunk_size=128``.
+Labels are decisive (``jaxtoss.planning.workspace_labels``): the reach certificate
+(``assets/reach_bound.npz``) first, then the solver, then restarts of the undecided points
+(``workspace.labels.*``); ``labels`` in ``metrics.json`` gives the certified and undecided
+fractions.
+
+Usage: ``python experiments/make_workspace.py n=4000 workspace.chunk_size=128``;
+``python experiments/make_workspace.py mode=reach_bound`` rebuilds the reach tables.
 """
 
 from __future__ import annotations
 
 import collections
+import dataclasses
 import datetime
 import hashlib
 import inspect
@@ -50,8 +57,10 @@ from jaxtoss import config as jaxtoss_config
 SOLVER_SOURCES = ("jaxtoss/_checks.py", "jaxtoss/_precision.py", "jaxtoss/status.py",
                   "jaxtoss/resources.py", "jaxtoss/flight/*.py", "jaxtoss/learning/*.py",
                   "jaxtoss/planning/qp*.py",
-                  "jaxtoss/planning/release*.py", "jaxtoss/robot/*.py",
-                  "assets/throwing_map.npz", "assets/*.urdf", "assets/*.xml")
+                  "jaxtoss/planning/release*.py", "jaxtoss/planning/reach_bound.py",
+                  "jaxtoss/planning/workspace_labels.py", "jaxtoss/robot/*.py",
+                  "assets/throwing_map.npz", "assets/reach_bound.npz", "assets/*.urdf",
+                  "assets/*.xml")
 """What the labels depend on besides the settings: chunk files are reused only when these
 files are byte-for-byte the ones that labelled them (their digest is part of the tag)."""
 
@@ -86,8 +95,36 @@ def _fmt(value, spec=".3f") -> str:
     return "n/a" if value is None else format(value, spec)
 
 
+def build_reach_bound(cfg: DictConfig, root: pathlib.Path) -> pathlib.Path:
+    """``mode=reach_bound``: the reach tables of ``reach_spins`` (``workspace.labels.reach``
+    settings, keys ``jax.random.key(reach_seed + i)``) to ``reach_out``."""
+    from jaxtoss.planning import reach_bound as RB
+    from jaxtoss.planning import workspace as W
+    from jaxtoss.robot import DualArm
+
+    wcfg = jaxtoss_config.build(W.WorkspaceConfig, cfg.workspace, where="workspace")
+    tables = []
+    for i, spin in enumerate(cfg.reach_spins):
+        rcfg = dataclasses.replace(wcfg.labels.reach, max_release_spin=float(spin))
+        t0 = time.perf_counter()
+        table = RB.build(key=jax.random.key(int(cfg.reach_seed) + i), config=rcfg,
+                         progress=lambda line: print(line, flush=True))
+        ratio, inside = RB.coverage(table, DualArm.default(),
+                                    jax.random.key(int(cfg.reach_seed) + 100 + i),
+                                    int(cfg.reach_check), rcfg)
+        print(f"spin {spin}: {len(table.cells)} cells in {time.perf_counter() - t0:.0f} s; "
+              f"fresh configurations in the table {inside.mean():.4f}, largest support over "
+              f"the table (before the margin) {np.max(ratio[inside]):.4f}", flush=True)
+        tables.append(table)
+    return RB.save_all(root / cfg.reach_out, tables)
+
+
 def run(cfg: DictConfig) -> dict:
     use_x64(cfg.x64)
+    if cfg.mode == "reach_bound":
+        path = build_reach_bound(cfg, pathlib.Path(hydra.utils.get_original_cwd()))
+        print(f"wrote {path}", flush=True)
+        return {"reach_bound": str(path)}
     from jaxtoss.learning import mixture
     from jaxtoss.planning import release
     from jaxtoss.planning import workspace as W
@@ -104,14 +141,16 @@ def run(cfg: DictConfig) -> dict:
     s = wcfg.sampling
     points = W.sample_points(int(cfg.n), key=jax.random.key(int(cfg.seed)), reach=s.reach,
                              half_angle=s.half_angle, center=s.center, z_range=s.z_range)
-    tag_text = json.dumps({"release": repr(rcfg), "backend": backend, "box": obj.size,
+    tag_text = json.dumps({"release": repr(rcfg), "labels": repr(wcfg.labels),
+                           "backend": backend, "box": obj.size,
                            "x64": bool(cfg.x64), "sources": _solver_digest(root)},
                           sort_keys=True)
     tag = hashlib.sha1(tag_text.encode()).hexdigest()[:10]
 
-    def labeller(x, e):
-        return release.solve_release_batch(x, e, config=rcfg, backend=backend,
-                                           box_size=obj.size)
+    from jaxtoss.planning import workspace_labels as WL
+
+    # certificate first, then the solver, then restarts of the undecided points only
+    labeller = WL.decisive_labeller(rcfg, wcfg.labels, backend=backend, box_size=obj.size)
 
     solver_state = git_state(root)  # before labelling: the code the solver was imported from
     device = device_name()
@@ -123,11 +162,14 @@ def run(cfg: DictConfig) -> dict:
     wall = time.perf_counter() - t0
     data = W.split(data, wcfg.heldout_fraction, key=jax.random.key(int(cfg.split_seed)))
     counts = collections.Counter(release.ReleaseStatus(int(st)).name for st in data.status)
+    certified = (data.iterations == 0) & (data.status == release.ReleaseStatus.NO_FEASIBLE_VELOCITY)
     labelling = {
         "n": len(points), "feasible_fraction": float(data.feasible.mean()),
         "seconds": round(data.seconds, 1), "seconds_this_run": round(wall, 1),
         "points_per_s": round(len(points) / max(data.seconds, 1e-9), 2),
         "device": device, "statuses": dict(sorted(counts.items())),
+        "certified_fraction": float(certified.mean()),
+        "undecided_fraction": float(WL.undecided(data.status).mean()),
         "solver": solver_state, "chunk": wcfg.chunk_size, "tag": tag, "backend": backend,
     }
     print("labels", json.dumps(labelling), flush=True)

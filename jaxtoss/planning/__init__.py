@@ -6,7 +6,10 @@ assembly helpers), ``qp_ipm`` (the pure-JAX interior point), ``qp_clarabel`` (th
 backend), ``qp`` (``solve``, and every QP name), ``release_config`` (``ReleaseConfig``,
 ``ReleaseStatus``), ``release_checks`` (``check_release``), ``release_qp`` (the grasp-keeping
 QPs of an SQP iteration), ``release`` (the feasible release state, Algorithm 1),
-``workspace_model`` (``TossableWorkspace``, Eq. 30), ``workspace`` (how it is learned:
+``reach_bound`` (a certificate that no release reaches a target: an upper bound on the box
+speed the joint-velocity limits allow), ``workspace_labels`` (decisive labels: the
+certificate, the solver, restarts), ``workspace_model`` (``TossableWorkspace``, Eq. 30),
+``workspace`` (how it is learned:
 release-solver labels and their GMM, Sec. 5), ``robot_motion`` (the robot's path under a
 linear DS, Eq. 35), ``interception`` (intercept and state-to-go, Eq. 32-37),
 ``planner_kernel`` (``plan_kernel``), ``planner`` (``plan_toss`` / ``replan``). Imports only
@@ -15,6 +18,7 @@ from the stages before it (flight, learning, robot) and the utilities.
 
 from jaxtoss.planning import qp_problem, qp_ipm, qp_clarabel, qp  # noqa: I001 (order)
 from jaxtoss.planning import release_config, release_checks, release_qp, release  # noqa: I001
+from jaxtoss.planning import reach_bound, workspace_labels  # noqa: I001 (order)
 from jaxtoss.planning import workspace_model, workspace, robot_motion  # noqa: I001 (order)
 from jaxtoss.planning import interception, planner_kernel, planner  # noqa: I001 (order)
 from jaxtoss.planning.interception import (
@@ -56,6 +60,8 @@ __all__ = [
     "release_checks",
     "release_qp",
     "release",
+    "reach_bound",
+    "workspace_labels",
     "workspace_model",
     "workspace",
     "robot_motion",

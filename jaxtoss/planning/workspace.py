@@ -19,7 +19,9 @@ the paper it is learned in three steps:
    description of the solver (``tag``: the app puts its settings and source files in it), so
    an interrupted run resumes, and a rerun with a larger ``n`` (same key and chunk size) only
    labels the new points. Any callable with the signature of ``solve_release_batch`` can
-   replace the solver (tests use a cheap stand-in).
+   replace the solver (tests use a cheap stand-in); the app uses
+   ``workspace_labels.decisive_labeller`` (the reach certificate first, then the solver, then
+   restarts of the undecided points; settings ``WorkspaceConfig.labels``).
 3. **Model** (``fit_workspace``): a GMM of the feasible points, K chosen by BIC among the
    candidates (the paper found 13), EM initialised by k-means (``jaxtoss.learning.mixture``). A
    position ``x`` is tossable when its likelihood (Eq. 30)
@@ -65,6 +67,7 @@ from jaxtoss._checks import check_array, check_eta, check_key, check_range
 from jaxtoss.flight.objects import TossObject
 from jaxtoss.flight.shooting import sample_sector
 from jaxtoss.learning import mixture
+from jaxtoss.planning.workspace_labels import LabelConfig
 from jaxtoss.planning.workspace_model import ETA_MATCH_TOL, TossableWorkspace
 from jaxtoss.resources import read_npz, write_npz
 
@@ -81,6 +84,7 @@ __all__ = [
     "REACH",
     "THRESHOLD_MARGIN",
     "Z_RANGE",
+    "LabelConfig",
     "LabelledSet",
     "SamplingConfig",
     "TossableWorkspace",
@@ -192,6 +196,8 @@ class WorkspaceConfig:
       n_components: K candidates of the BIC sweep (``fit_workspace``).
       pass_fraction: fraction of the feasible training points that pass delta
         (``threshold_for``).
+      labels: how labels are made decisive (``workspace_labels.LabelConfig``: the reach
+        certificate, restarts of undecided points).
     """
 
     sampling: SamplingConfig = SamplingConfig()
@@ -199,6 +205,7 @@ class WorkspaceConfig:
     heldout_fraction: float = HELDOUT_FRACTION
     n_components: tuple[int, ...] = N_COMPONENTS
     pass_fraction: float = PASS_FRACTION
+    labels: LabelConfig = LabelConfig()
 
     def __post_init__(self):
         if not int(self.chunk_size) >= 1:

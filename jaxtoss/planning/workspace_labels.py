@@ -1,0 +1,182 @@
+"""Decisive labels of the tossable workspace (Sec. 5, Eq. 23; issue 15).
+
+A label of ``jaxtoss.planning.workspace.label`` should say tossable or not, with a reason.
+The release-state solver alone (Algorithm 1) leaves points undecided: ``NOT_CONVERGED`` (the
+budget ran out while still improving) and ``QP_FAILED`` (a QP broke down) say nothing about
+the target. ``decisive_labeller`` labels in three stages:
+
+1. **certificate** (``jaxtoss.planning.reach_bound.certify``): a target that no feasible
+   release can reach (the joint-velocity limits bound the box speed, drag only shortens the
+   flight) is ``NO_FEASIBLE_VELOCITY`` with certainty, without solving (``iterations`` 0);
+2. **solver**: ``solve_release_batch`` with the given settings on the rest;
+3. **restarts**, for the undecided points only: the solver again from other start
+   configurations (the box held at ``LabelConfig.restart_positions``, level, through the grasp
+   IK ``grasp_configuration``) with the longer budget ``restart_iterations``; a point keeps the
+   first decided result (``iterations`` adds up over the attempts). What stays undecided is
+   counted by the caller (the statuses are kept).
+
+The settings are ``LabelConfig``, nested in ``WorkspaceConfig.labels`` (the Hydra group
+``workspace``: ``workspace.labels.restarts=...``).
+
+References:
+  M. Bombile, A. Billard, Sec. 5 (Eq. 23 for the labels), Algorithm 1.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from jaxtoss.planning import reach_bound
+from jaxtoss.planning.release_config import ReleaseConfig, ReleaseStatus
+from jaxtoss.robot.closure import PAPER_BOX_SIZE
+
+__all__ = ["UNDECIDED", "DecisiveLabels", "LabelConfig", "decisive_labeller", "undecided"]
+
+UNDECIDED = (int(ReleaseStatus.NOT_CONVERGED), int(ReleaseStatus.QP_FAILED))
+"""Statuses that say nothing about the target: the solver did not finish."""
+
+RESTART_POSITIONS = (0.55, 0.0, 0.45, 0.4, 0.15, 0.25, 0.4, -0.15, 0.25, 0.5, 0.0, 0.6)
+"""Box centres (m) of the restart configurations, flat ``x, y, z, x, y, z, ...`` (a Hydra
+list of floats): about the default start (0.45, 0, 0.35), forward-up, to either side low, and
+high (the release region of the conveyor tosses)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class LabelConfig:
+    """How labels are made decisive (hashable settings).
+
+    Attributes:
+      certificate: use the reach bound first (``reach_bound.certify``).
+      restarts: at most this many extra solves of an undecided point (0: none).
+      restart_iterations: ``max_iterations`` of the restarts.
+      restart_positions: box centres (m) of the restart starts, flat ``(x, y, z, ...)``,
+        tried in order (cycled).
+      reach: how the reach table is built (``reach_bound.ReachBoundConfig``; the shipped one
+        is ``assets/reach_bound.npz``).
+    """
+
+    certificate: bool = True
+    restarts: int = 4
+    restart_iterations: int = 150
+    restart_positions: tuple[float, ...] = RESTART_POSITIONS
+    reach: reach_bound.ReachBoundConfig = reach_bound.ReachBoundConfig()
+
+    def __post_init__(self):
+        if not int(self.restarts) >= 0:
+            raise ValueError(f"restarts: need an int >= 0, got {self.restarts!r}")
+        if not int(self.restart_iterations) >= 1:
+            raise ValueError(f"restart_iterations: need >= 1, got {self.restart_iterations!r}")
+        pos = tuple(float(v) for v in self.restart_positions)
+        if len(pos) % 3 or (self.restarts and not pos):
+            raise ValueError(f"restart_positions: need x, y, z triples, got "
+                             f"{self.restart_positions!r}")
+        object.__setattr__(self, "restart_positions", pos)
+
+    @property
+    def starts(self) -> tuple[tuple[float, float, float], ...]:
+        """The restart box centres as (x, y, z) triples."""
+        p = self.restart_positions
+        return tuple(tuple(p[i:i + 3]) for i in range(0, len(p), 3))
+
+
+class DecisiveLabels(NamedTuple):
+    """Labels of one batch (the attributes ``workspace.label`` stores, and two more).
+
+    Attributes:
+      feasible, status, landing_error, iterations: (n,) as in ``ReleaseState``;
+        ``iterations`` 0 with ``NO_FEASIBLE_VELOCITY`` marks a certified point.
+      certified: (n,) bool, decided by the reach bound.
+      attempts: (n,) int32 solves spent (0 for certified points).
+    """
+
+    feasible: np.ndarray
+    status: np.ndarray
+    landing_error: np.ndarray
+    iterations: np.ndarray
+    certified: np.ndarray
+    attempts: np.ndarray
+
+
+def undecided(status) -> np.ndarray:
+    """(n,) bool: the statuses that leave a label undecided (``UNDECIDED``)."""
+    return np.isin(np.asarray(status), UNDECIDED)
+
+
+def decisive_labeller(config: ReleaseConfig = ReleaseConfig(),
+                      labels: LabelConfig = LabelConfig(), *, backend: str = "jax",
+                      box_size=PAPER_BOX_SIZE, robot=None, bound=None, solve=None, **kwargs):
+    """A labeller for ``workspace.label``: certificate, solver, restarts (see the module).
+
+    Args:
+      config: the solver's ``ReleaseConfig`` (restarts only raise ``max_iterations``).
+      labels: ``LabelConfig``.
+      backend, box_size, robot, kwargs: passed to ``solve_release_batch``.
+      bound: a ``reach_bound.ReachBound``; None: the shipped table for the config's spin
+        bound (none when the config is more permissive than every shipped table).
+      solve: a stand-in for ``solve_release_batch`` (tests); None: the solver.
+
+    Returns:
+      ``f(points (n, 3), eta) -> DecisiveLabels``.
+    """
+    from jaxtoss.planning import release
+
+    solve = release.solve_release_batch if solve is None else solve
+    if labels.certificate and bound is None:
+        bound = reach_bound.ReachBound.default(config.max_release_spin)
+    use_bound = labels.certificate and bound is not None and (
+        bound.max_release_spin >= config.max_release_spin - 1e-12)
+    longer = dataclasses.replace(config, max_iterations=max(int(labels.restart_iterations),
+                                                            config.max_iterations))
+    starts = []
+    method = kwargs.get("method")
+    pad = method == "vmap" or (method is None and jax.default_backend() != "cpu")
+
+    def start(k):
+        while len(starts) <= k:
+            pos = labels.starts[len(starts) % len(labels.starts)]
+            q, res = release.grasp_configuration(
+                robot if robot is not None else release._default_robot(), np.asarray(pos),
+                box_size=box_size)
+            starts.append(np.asarray(q) if float(res) < 1e-4 else None)
+        return starts[k]
+
+    def labeller(points, eta):
+        x = np.asarray(points)
+        n = len(x)
+        cert = (reach_bound.certify(bound, x, landing_tol=config.landing_tol) if use_bound
+                else np.zeros(n, bool))
+        feasible = np.zeros(n, bool)
+        status = np.full(n, int(ReleaseStatus.NO_FEASIBLE_VELOCITY), np.int32)
+        err = np.full(n, np.inf)
+        its = np.zeros(n, np.int32)
+        attempts = np.zeros(n, np.int32)
+
+        def run(idx, q0, cfg):
+            if pad:  # a vmapped solve compiles per batch size: pad to a power of two
+                m = min(n, 1 << max(int(len(idx)) - 1, 0).bit_length())
+                idx = np.concatenate([idx, np.repeat(idx[:1], m - len(idx))])
+            res = solve(x[idx], eta, config=cfg, backend=backend, box_size=box_size,
+                        robot=robot, q0=q0, **kwargs)
+            feasible[idx] = np.asarray(res.feasible)
+            status[idx] = np.asarray(res.status)
+            err[idx] = np.asarray(res.landing_error)
+            its[idx] += np.asarray(res.iterations).astype(np.int32)
+            attempts[idx] += 1
+
+        todo = np.nonzero(~cert)[0]
+        if todo.size:
+            run(todo, None, config)
+        for k in range(int(labels.restarts)):
+            todo = np.nonzero(~cert & undecided(status))[0]
+            if not todo.size:
+                break
+            q0 = start(k)
+            if q0 is not None:
+                run(todo, q0, longer)
+        return DecisiveLabels(feasible, status, err, its, cert, attempts)
+
+    return labeller
