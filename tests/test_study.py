@@ -1,0 +1,344 @@
+"""Studies (stage 7): study configs, one study into a run directory, sweeps and the verdict,
+gathering and the results page.
+
+The launcher tests run ``experiments/study.py`` as a user does (``-m``, ``submitit_local``),
+with ``simulator=study_simulator.simulate`` (tests/study_simulator.py): the real episode
+program compiles for 30-90 s per process here, so the jobs use a front whose numbers are
+recomputed independently from the same keys. The real kinematic backend runs through the
+app in the ``slow`` test.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+import pytest
+import study_simulator as fake
+from hydra import compose, initialize_config_dir
+
+from jaxtoss import config, sim
+from jaxtoss.studies import collect, definitions, runner, sweep
+from jaxtoss.studies.definitions import Study, StudyError
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+APP = ROOT / "experiments" / "study.py"
+COLLECT = ROOT / "experiments" / "collect.py"
+PAPER = ROOT.parent / "shared" / "reference" / "paper-results.md"
+
+
+def composed(*overrides) -> Study:
+    # What experiments/study.py registers (the app's group "study").
+    from hydra.core.config_store import ConfigStore
+
+    ConfigStore.instance().store(group="study", name="schema", node=config.schema(Study))
+    with initialize_config_dir(str(ROOT / "configs"), version_base=None):
+        cfg = compose("studies", overrides=list(overrides))
+    return config.build(Study, cfg.study, where="study")
+
+
+def _children_cpu() -> float:
+    """CPU seconds (user + system) of this process's waited-for children."""
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def run_app(args, tmp, timeout=300):
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT / "tests"),
+                                                        os.environ.get("PYTHONPATH", "")]))
+    return subprocess.run([sys.executable, str(APP), *args, f"results_dir={tmp}",
+                           "compilation_cache=null", "simulator=study_simulator.simulate"],
+                          capture_output=True, text=True, env=env, cwd=tmp, timeout=timeout)
+
+
+# --------------------------------------------------------------------------------------------
+# Definitions.
+
+
+def test_every_study_config_composes_and_resolves():
+    names = sorted(p.stem for p in (ROOT / "configs" / "study").glob("*.yaml"))
+    assert names == ["constant_speed", "objects", "perturbed", "pull_back", "sensitivity",
+                     "toss_vs_place"]
+    for name in names:
+        s = composed(f"+study={name}")
+        assert s.name == name
+        definitions.resolve(s)
+    s = definitions.resolve(composed("+study=constant_speed", "study.target_speed=0.15"))
+    assert s.scenario.profile.speed == 0.15 and s.labels["target_speed"] == 0.15
+    s = definitions.resolve(composed("+study=perturbed", "study.adaptation=false"))
+    assert s.scenario.profile.kind == "sinusoid" and s.adaptation is False
+    # The perturbation is the paper's (the code's defaults, not a copy in the YAML).
+    assert s.scenario.profile.amplitude == sim.BeltProfile().amplitude == 0.15
+    s = definitions.resolve(composed("+study=sensitivity",
+                                     "study.factor=scenario.measurement_rate", "study.level=0"))
+    assert s.scenario.measurement_rate == 30.0
+    assert s.labels["factor_value"] == 30.0 and s.scenario.profile.speed == 0.30
+    s = definitions.resolve(composed("+study=sensitivity",
+                                     "study.factor=kinematic.estimator.noise_std",
+                                     "study.level=3"))
+    assert s.kinematic.estimator.noise_std == 0.05
+    assert s.scenario.measurement_noise == sim.Scenario().measurement_noise
+    s = definitions.resolve(composed("+study=objects", "study.object=small_box"))
+    assert s.scenario.object.size == (0.18, 0.19, 0.18)
+
+
+def test_bad_settings_are_named():
+    with pytest.raises(ValueError, match="level"):
+        composed("+study=sensitivity", "study.level=4")
+    with pytest.raises(ValueError, match="factor"):
+        composed("+study=sensitivity", "study.factor=scenario.nonsense")
+    with pytest.raises(ValueError, match="object"):
+        composed("+study=objects", "study.object=piano")
+    with pytest.raises(ValueError, match="n_episodes"):
+        composed("+study=constant_speed", "study.n_episodes=0")
+    with pytest.raises(ValueError, match="target_speed"):
+        composed("+study=constant_speed", "study.target_speed=-0.1")
+    bad = Study(factors={"scenario.tray_wdith": [0.3]}, factor="scenario.tray_wdith")
+    with pytest.raises(StudyError, match="tray_wdith"):
+        definitions.resolve(bad)
+    refused = Study(factors={"scenario.measurement_noise": [-1.0]},
+                    factor="scenario.measurement_noise")
+    with pytest.raises(StudyError, match="measurement_noise"):
+        definitions.resolve(refused)
+
+
+# --------------------------------------------------------------------------------------------
+# One study into a run directory.
+
+
+def test_run_study_writes_its_table_and_summary_and_skips_when_finished(tmp_path):
+    study = Study(name="constant_speed", n_episodes=7, seed=3, paper=("R9",))
+    out = tmp_path / "run"
+    rec = runner.run_study(study, out, simulate=fake.simulate)
+    assert rec["state"] == "finished" and not rec["skipped"]
+    # The independent reference: the same keys' errors, summarized here.
+    err = fake.landing_errors(jax.random.key(3), 7)
+    ref = sim.summarize(fake.simulate(sim.Scenario(), n_episodes=7, key=jax.random.key(3)))
+    on_disk = json.loads((out / runner.SUMMARY_FILE).read_text())
+    assert on_disk["summary"]["count"] == 7
+    assert on_disk["summary"]["in_tray"]["count"] == ref["in_tray"]["count"]
+    lo, hi = on_disk["summary"]["within"]["0.05"]["ci"]
+    assert (lo, hi) == pytest.approx(ref["within"][0.05]["ci"])
+    assert on_disk["summary"]["landing_error"]["mean"] == pytest.approx(
+        float(np.mean(np.linalg.norm(err, axis=-1))), rel=1e-5)
+    for k in ("backend", "device", "host", "jax_version", "date", "fingerprint"):
+        assert on_disk[k], k
+    assert on_disk["jax_version"] == jax.__version__
+    lines = (out / runner.EPISODES_FILE).read_text().splitlines()
+    head = lines[0].split(",")
+    assert len(lines) == 8
+    col = head.index("landing_error_x")
+    xs = [float(line.split(",")[col]) for line in lines[1:]]
+    np.testing.assert_allclose(xs, err[:, 0], rtol=1e-6)
+
+    mtime = (out / runner.SUMMARY_FILE).stat().st_mtime_ns
+    again = runner.run_study(study, out, simulate=fake.simulate)
+    assert again["skipped"] and (out / runner.SUMMARY_FILE).stat().st_mtime_ns == mtime
+    other = runner.run_study(Study(name="constant_speed", n_episodes=7, seed=4), out,
+                             simulate=fake.simulate)
+    assert not other["skipped"]
+    assert not runner.run_study(Study(name="constant_speed", n_episodes=7, seed=4), out,
+                                simulate=fake.simulate, force=True)["skipped"]
+    # A re-run that fails (another setting) is recorded, and keeps the older finished run.
+    def broken(*args, **kwargs):
+        raise RuntimeError("deliberate")
+
+    with pytest.raises(RuntimeError, match="deliberate"):
+        runner.run_study(Study(name="constant_speed", n_episodes=7, seed=5), out,
+                         simulate=broken)
+    s = runner.read_summary(out)
+    assert s["state"] == "failed" and s["previous"]["state"] == "finished"
+    assert s["previous"]["seed"] == 4
+
+
+def test_a_backend_simulate_rejects_is_a_clear_failure(tmp_path):
+    backend = "mjx" if "mjx" not in sim.BACKENDS else "no_such_backend"
+    with pytest.raises(StudyError, match=f"backend '{backend}'.*offers"):
+        runner.run_study(Study(n_episodes=2), tmp_path, backend=backend,
+                         simulate=fake.simulate)
+    s = runner.read_summary(tmp_path)
+    assert s["state"] == "failed" and backend in s["error"]
+
+
+def test_toss_vs_place_fails_until_the_physics_backend_gives_it(tmp_path):
+    study = composed("+study=toss_vs_place")
+    # A simulate without a strategy argument (the kinematic front of this version).
+    with pytest.raises(StudyError, match="strategy"):
+        runner.run_study(study, tmp_path / "a", simulate=fake.simulate)
+    assert runner.read_summary(tmp_path / "a")["state"] == "failed"
+    assert not (tmp_path / "a" / runner.EPISODES_FILE).exists()
+    # With a strategy argument but no joint torques: still no numbers, and it says why.
+    with pytest.raises(StudyError, match="energy"):
+        runner.run_study(study, tmp_path / "b", simulate=fake.simulate_with_strategy)
+    assert not (tmp_path / "b" / runner.EPISODES_FILE).exists()
+    # The toss strategy alone needs nothing more.
+    toss = Study(strategy="toss", n_episodes=2)
+    assert definitions.missing_capabilities(toss, fake.simulate) == {}
+
+
+def test_an_object_the_shipped_models_do_not_cover_is_reported(tmp_path):
+    rec = runner.run_study(composed("+study=objects", "study.object=bottles_pack"), tmp_path,
+                           simulate=fake.simulate)
+    assert rec["outcome"] == "not_covered" and "workspace" in rec["reason"]
+    covered = definitions.resolve(composed("+study=objects", "study.object=paper_box"))
+    assert runner.coverage(covered) is None
+
+
+# --------------------------------------------------------------------------------------------
+# The sweep's verdict.
+
+
+def _job(root, name, overrides, summary):
+    d = root / name
+    (d / ".hydra").mkdir(parents=True)
+    (d / ".hydra" / "overrides.yaml").write_text("".join(f"- {o}\n" for o in overrides))
+    if summary is not None:
+        (d / runner.SUMMARY_FILE).write_text(json.dumps(summary))
+    return d
+
+
+def test_the_guard_fails_a_sweep_with_any_bad_job(tmp_path, capsys):
+    _job(tmp_path, "a", ["study.seed=0"], {"state": "finished"})
+    old = _job(tmp_path, "old", ["study.seed=9"], {"state": "failed", "error": "old"})
+    past = time.time() - 3600
+    os.utime(old / ".hydra" / "overrides.yaml", (past, past))
+    started = time.time() - 60
+    guard = sweep.SweepGuard()
+    guard.started = started
+
+    class Cfg:
+        class hydra:  # noqa: N801 (the shape of a composed config)
+            class sweep:  # noqa: N801
+                dir = str(tmp_path)
+
+    guard.on_multirun_end(Cfg)  # the old sweep's failed job is not this sweep's
+    assert "all 1 jobs finished" in capsys.readouterr().out
+    _job(tmp_path, "b", ["study.seed=1"], {"state": "failed", "error": "ValueError: boom"})
+    _job(tmp_path, "c", ["study.seed=2"], None)
+    _job(tmp_path, "d", ["study.seed=3"], {"state": "running"})
+    with pytest.raises(SystemExit) as e:
+        guard.on_multirun_end(Cfg)
+    assert e.value.code == sweep.FAILED_EXIT
+    err = capsys.readouterr().err
+    assert "[study.seed=1]" in err and "boom" in err
+    assert "[study.seed=2]" in err and "[study.seed=3]" in err and "3 of 4" in err
+    assert "study.seed=0]" not in err
+    states = {v.path.name: v.state for v in sweep.check_sweep(tmp_path)}
+    assert states == {"a": "finished", "b": "failed", "c": "missing", "d": "running",
+                      "old": "failed"}
+
+
+# --------------------------------------------------------------------------------------------
+# Launchers: a 2 x 2 multirun through submitit_local, a re-run, a failing job.
+
+
+def test_submitit_local_2x2_sweep_collects_skips_and_fails_loudly(tmp_path):
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    cpu0 = _children_cpu()
+    grid = ["-m", "hydra/launcher=submitit_local", "+study=constant_speed",
+            "study.seed=0,1", "study.target_speed=0.2,0.3", "study.n_episodes=5"]
+    p = run_app(grid, tmp_path)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "all 4 jobs finished" in p.stdout
+    sweep_dir = tmp_path / "constant_speed" / "kinematic"
+    jobs = sweep.job_dirs(sweep_dir)
+    assert len(jobs) == 4
+    for job in jobs:
+        s = runner.read_summary(job)
+        assert s["state"] == "finished" and s["summary"]["count"] == 5
+        seed = s["seed"]
+        ref = fake.landing_errors(jax.random.key(seed), 5)
+        assert s["summary"]["landing_error"]["mean"] == pytest.approx(
+            float(np.mean(np.linalg.norm(ref, axis=-1))), rel=1e-5)
+    # Collect: one row per job, the page beside the paper's R9.
+    page, table = tmp_path / "results.md", tmp_path / "results.csv"
+    c = subprocess.run([sys.executable, str(COLLECT), str(tmp_path), "--page", str(page),
+                        "--table", str(table), "--figures", str(tmp_path / "fig")],
+                       capture_output=True, text=True, timeout=60)
+    assert c.returncode == 0, c.stderr
+    rows = collect.gather([tmp_path])
+    assert len(rows) == 4 and {r["target_speed"] for r in rows} == {0.2, 0.3}
+    text = page.read_text()
+    assert text.count("| 0.20 m/s |") == 2 and text.count("| 0.30 m/s |") == 2
+    if PAPER.is_file():
+        assert collect.paper_results(PAPER)["R9"]["figure"] in text
+    assert (tmp_path / "fig" / "results_constant_speed.png").stat().st_size > 1000
+    # A re-run (basic launcher, same jobs) skips every finished job.
+    mtimes = {j: (j / runner.SUMMARY_FILE).stat().st_mtime_ns for j in jobs}
+    p = run_app(grid[:1] + grid[2:], tmp_path)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert p.stdout.count("finished already") == 4
+    assert all((j / runner.SUMMARY_FILE).stat().st_mtime_ns == m for j, m in mtimes.items())
+    # One deliberately failing job (n_episodes=0) fails the sweep and is named.
+    p = run_app(["-m", "hydra/launcher=submitit_local", "+study=constant_speed",
+                 "study.seed=5", "study.n_episodes=2,0"], tmp_path)
+    assert p.returncode != 0
+    assert "study.n_episodes=0" in p.stderr and "n_episodes" in p.stderr
+    # Under 2 minutes of CPU for every process it started (4 jobs, 3 sweeps, collect): the
+    # wall time on the shared dev machine depends on its load (4.5 min at load 13, 34 s CPU).
+    assert _children_cpu() - cpu0 < 120
+
+
+# --------------------------------------------------------------------------------------------
+# The results page.
+
+
+def test_results_page_quotes_the_paper_and_keeps_the_newest_run(tmp_path):
+    base = {"state": "finished", "outcome": "ran", "study": "perturbed", "section": "7.2",
+            "paper": ["R10", "R11"], "backend": "kinematic", "device": "cpu (cpu)",
+            "host": "x (2 cores)", "jax_version": jax.__version__, "n_episodes": 4,
+            "fingerprint": "f1", "setting": {"target_speed": 0.3, "adaptation": False}}
+    ep = fake.simulate(sim.Scenario(), n_episodes=4, key=jax.random.key(0))
+    summary = json.loads(json.dumps(sim.summarize(ep), default=float))
+    for name, date, fp in (("old", "2026-01-01T00:00:00", "f1"),
+                           ("new", "2026-02-01T00:00:00", "f1"),
+                           ("other", "2026-01-15T00:00:00", "f2")):
+        (tmp_path / name).mkdir()
+        rec = dict(base, date=date, fingerprint=fp, summary=summary, where=name)
+        if fp == "f2":
+            rec["setting"] = {"target_speed": 0.3, "adaptation": True}
+        (tmp_path / name / runner.SUMMARY_FILE).write_text(json.dumps(rec))
+    rows = collect.gather([tmp_path])
+    assert len(rows) == 2
+    assert [r["adaptation"] for r in rows] == [True, False]
+    assert rows[1]["path"].endswith("new") and rows[1]["date"].startswith("2026-02")
+    n_in = summary["in_tray"]["count"]
+    assert rows[0]["in_tray"] == pytest.approx(n_in / 4)
+    paper = {"R10": {"what": "no adaptation", "figure": "25% (5/20) within 0.10 m",
+                     "where": "7.2.1"},
+             "R11": {"what": "with adaptation", "figure": "90% within 0.10 m", "where": "7.2.2"}}
+    text = collect.results_page(rows, paper, paper_source="paper-results.md",
+                                paper_refs={"toss_vs_place": ["R10"]})
+    assert "> **R10** (no adaptation, Sec. 7.2.1): 25% (5/20) within 0.10 m" in text
+    assert "adaptation off, 0.3 m/s | 4 |" in text and "adaptation on, 0.3 m/s | 4 |" in text
+    lo, hi = summary["in_tray"]["ci"]
+    assert f"{100 * n_in / 4:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}]" in text
+    assert "not run yet" in text  # the experiments without runs say so
+
+
+# --------------------------------------------------------------------------------------------
+# The real kinematic backend through the app.
+
+
+@pytest.mark.slow
+def test_one_real_kinematic_episode_through_the_app(tmp_path):
+    env = dict(os.environ)
+    p = subprocess.run([sys.executable, str(APP), "+study=constant_speed",
+                        "study.n_episodes=1", "batch_size=1", f"results_dir={tmp_path}"],
+                       capture_output=True, text=True, env=env, cwd=tmp_path, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    out = tmp_path / "constant_speed" / "kinematic" / "study.n_episodes=1"
+    s = runner.read_summary(out)
+    assert s["state"] == "finished" and s["backend"] == "kinematic"
+    lines = (out / runner.EPISODES_FILE).read_text().splitlines()
+    row = dict(zip(lines[0].split(","), lines[1].split(",")))
+    assert s["summary"]["in_tray"]["count"] == int(row["in_tray"])
+    assert s["summary"]["status_counts"][row["status_name"]] == 1
