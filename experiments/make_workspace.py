@@ -150,7 +150,10 @@ def run(cfg: DictConfig) -> dict:
     from jaxtoss.planning import workspace_labels as WL
 
     # certificate first, then the solver, then restarts of the undecided points only
-    labeller = WL.decisive_labeller(rcfg, wcfg.labels, backend=backend, box_size=obj.size)
+    devices = None if cfg.get("devices") is None else int(cfg.devices)
+    sharded = {} if devices is None else {"devices": devices, "method": "vmap"}
+    labeller = WL.decisive_labeller(rcfg, wcfg.labels, backend=backend, box_size=obj.size,
+                                    **sharded)
 
     solver_state = git_state(root)  # before labelling: the code the solver was imported from
     device = device_name()

@@ -41,6 +41,16 @@ def devices(out):
     arrays.update(_fields("two_stage_one", shooting.two_stage_release(x[:9], eta[:9])))
     arrays.update(_fields("two_stage_four",
                           shooting.two_stage_release(x[:9], eta[:9], devices=4)))
+    # Release states (Algorithm 1; the workspace labels are these), vmapped: 4 devices vs 1.
+    from jaxtoss.planning import release
+
+    targets = np.array([[0.7, 0.1, 0.25], [0.75, -0.2, 0.2], [0.85, 0.0, 0.1],
+                        [0.65, 0.3, 0.3], [3.0, 0.0, 0.25]], np.float32)
+    for name, devs in (("release_one", None), ("release_four", 4)):
+        res = release.solve_release_batch(targets, 0.0224, method="vmap", devices=devs)
+        arrays.update({f"{name}_{k}": np.asarray(getattr(res, k))
+                       for k in ("q", "dq", "position", "velocity", "feasible", "status",
+                                 "iterations")})
     # shard_apply's own contract: padding, a replicated argument, an odd batch.
     fn = _scaled_sum
     a = np.arange(10.0, dtype=np.float32).reshape(5, 2)

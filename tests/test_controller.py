@@ -530,6 +530,50 @@ def test_ik_step_is_the_qp_and_respects_the_joint_bounds(cell, grasped):
         np.testing.assert_array_equal(np.asarray(res.grasp_error), 0.0)
 
 
+@pytest.mark.parametrize("grasped", [False, True], ids=["free", "grasped"])
+def test_ik_step_without_active_bounds_is_the_exact_optimum(cell, grasped):
+    """Ticks whose optimum is inside the bounds take the unconstrained minimiser (one
+    Cholesky solve, ``ik._interior_or_qp``, the branch ``lax.cond`` runs outside vmap): it is
+    the float64 optimum; a bound pushed onto it sends the tick back to the interior point."""
+    rng = np.random.default_rng(11)
+    q0 = cell.setup.q_grasp if grasped else cell.setup.q_standby
+    q = np.asarray(q0, float) + (0.0 if grasped else rng.normal(0.0, 0.02, 14))
+    twist = rng.normal(0.0, 0.05, 12)
+    q_ref = q + rng.normal(0.0, 0.02, 14)
+    dq_ref = np.zeros(14)
+    f32 = [jnp.asarray(a, jnp.float32) for a in (q, twist, q_ref, dq_ref)]
+    q = np.asarray(f32[0], float)
+    # The previous command at the optimum: the acceleration box, centred on the last
+    # solution, moves onto the unconstrained optimum (float64 reference solves).
+    x_ref = np.zeros(14)
+    for _ in range(20):
+        x_ref, objective = _ik_reference(cell, q, x_ref, twist, q_ref, dq_ref, grasped)
+    lo, hi = _bounds_numpy(cell, q, x_ref)
+    assert np.all(x_ref > lo + 1e-3) and np.all(x_ref < hi - 1e-3)  # no bound active
+
+    @jax.jit
+    def one(q, dq_prev, twist, q_ref, dq_ref):
+        tools = dual_tool_kinematics(cell.robot, q)
+        return IK.ik_step(cell.robot, tools, q, dq_prev, twist, q_ref, jnp.asarray(grasped),
+                          cell.setup.box_width, dq_ref=dq_ref)
+
+    res = one(f32[0], jnp.asarray(x_ref, jnp.float32), *f32[1:])
+    assert bool(res.ok)
+    dq = np.asarray(res.dq, float)
+    np.testing.assert_allclose(dq, x_ref, atol=2e-4)
+    assert abs(objective(dq) - objective(x_ref)) <= 1e-5 * max(1.0, objective(x_ref))
+    # A bound through the optimum: the interior point answers, within the bound.
+    j = int(np.argmax(np.abs(x_ref)))
+    shift = np.zeros(14)
+    shift[j] = -np.sign(x_ref[j]) * (cell.a_max[j] * DT + 0.05)
+    res2 = one(f32[0], jnp.asarray(x_ref + shift, jnp.float32), *f32[1:])
+    lo2, hi2 = _bounds_numpy(cell, q, x_ref + shift)
+    dq2 = np.asarray(res2.dq, float)
+    assert bool(res2.ok) and np.all(dq2 >= lo2 - 1e-6) and np.all(dq2 <= hi2 + 1e-6)
+    x2, objective2 = _ik_reference(cell, q, x_ref + shift, twist, q_ref, dq_ref, grasped)
+    assert abs(objective2(dq2) - objective2(x2)) <= 1e-5 * max(1.0, objective2(x2))
+
+
 def test_ik_step_grasped_pulls_the_pads_back_onto_the_grasp(cell):
     """Off the grasp by a millimetre: ``J_rel dq = clip(-k e, -c, c)`` (the correction)."""
     rng = np.random.default_rng(3)

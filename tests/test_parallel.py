@@ -73,6 +73,20 @@ def test_sharded_two_stage_equals_one_device(sharded):
         _same(sharded[f"two_stage_four_{f}"], sharded[f"two_stage_one_{f}"], f)
 
 
+def test_sharded_release_states_equal_one_device(sharded):
+    """Release states of 5 targets (one out of reach) on 4 devices and on one: the kernel of
+    the workspace labels."""
+    for k in ("feasible", "status"):
+        np.testing.assert_array_equal(sharded[f"release_four_{k}"], sharded[f"release_one_{k}"])
+    it = sharded["release_four_iterations"].astype(int) - sharded["release_one_iterations"]
+    assert np.max(np.abs(it)) <= 1
+    for k in ("q", "dq", "position", "velocity"):
+        np.testing.assert_allclose(sharded[f"release_four_{k}"], sharded[f"release_one_{k}"],
+                                   rtol=1e-4, atol=1e-4, err_msg=k)
+    assert sharded["release_one_feasible"].sum() >= 2
+    assert not sharded["release_one_feasible"][4]
+
+
 def test_shard_apply_pads_and_replicates(sharded):
     a = np.arange(10.0).reshape(5, 2)
     np.testing.assert_array_equal(sharded["apply"], 3.0 * a.sum(axis=1))

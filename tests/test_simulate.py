@@ -248,8 +248,8 @@ def test_reversing_belt_throws_nothing(reverse):
 
 
 @pytest.mark.parametrize("kwargs, name", [
-    ({"backend": "mujoco"}, "backend"),
-    ({"backend": "mjx"}, "backend"),
+    ({"backend": "bogus"}, "backend"),
+    ({"backend": "MJX"}, "backend"),
     ({"n_episodes": 0}, "n_episodes"),
     ({"n_episodes": -3}, "n_episodes"),
     ({"n_episodes": 2.0}, "n_episodes"),

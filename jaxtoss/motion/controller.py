@@ -60,7 +60,7 @@ from jaxtoss.motion.ik import IKConfig, ik_step
 from jaxtoss.motion.stroke import Stroke, toss_stroke
 from jaxtoss.planning.interception import ds_motion_kernel
 from jaxtoss.planning.planner import PlanStatus, TossPlan
-from jaxtoss.robot import DualArm, box_grasp_poses, dual_grasp_kinematics, dual_tool_kinematics
+from jaxtoss.robot import DualArm, box_grasp_poses, dual_tool_kinematics
 from jaxtoss.robot.closure import (
     box_rotation,
     grasp_configuration,
@@ -415,9 +415,13 @@ def controller_step(state: ControllerState, q, dq, estimate: TargetEstimate, pla
     inf = jnp.asarray(jnp.inf, dtype)
     valid_q = jnp.all(jnp.isfinite(q)) & _limits_ok(robot, q)
     q_safe = jnp.where(valid_q, q, setup.q_standby)
-    gk = dual_grasp_kinematics(robot, q_safe)
-    tools = gk.tools
+    # One forward-kinematics pass per tick (the pads' poses and Jacobians): the box as held
+    # follows from it (the pads' midpoint, oriented from the left pad: ``object_pose_from_
+    # tools``), and so does its velocity, the mean of the pads' (the first rows of ``J_o =
+    # (G^+)^T J_e``: the pads are symmetric about the box's centre).
+    tools = dual_tool_kinematics(robot, q_safe)
     pads, rots = tools.position, tools.rotation
+    x_box = 0.5 * (pads[0] + pads[1])
     phase = state.phase
     standby = phase == P.STANDBY
     # The plan: the latest one while in standby, the committed one once moving; with the box
@@ -441,7 +445,6 @@ def controller_step(state: ControllerState, q, dq, estimate: TargetEstimate, pla
     t_stroke = mp.stroke.duration
     # Robot's predicted time from here to the release (Eq. 34-35 with the phases).
     t_reach = _reach_time(pads, setup, cfg)
-    x_box = gk.object_position
     t_transport = ds_motion_kernel(x_box, mp.stroke.start_position, cfg.transport_gain,
                                    cfg.transport_speed, cfg.arrive_tol, jnp.inf).duration
     robot_time = jnp.where(phase <= P.GRAB, t_reach + mp.transport_time, t_transport) + t_stroke
@@ -497,8 +500,12 @@ def controller_step(state: ControllerState, q, dq, estimate: TargetEstimate, pla
                      mod.beta, 1.0)
     hold = D.retract_ds(pads, rots, setup.standby_pads, setup.standby_rotations, cfg.ds)
     # Transport: the box to the stroke's start (blended with the pallet by alpha).
-    r_box = gk.object_rotation
-    r_s = box_rotation(dual_tool_kinematics(robot, q0).rotation)
+    r_box = box_rotation(rots)
+    # The box's orientation at the stroke's start (a second kinematics pass, only in the
+    # transport: one branch only, outside vmap).
+    r_s = jax.lax.cond(new_phase == P.TRANSPORT,
+                       lambda: box_rotation(dual_tool_kinematics(robot, q0).rotation),
+                       lambda: setup.box_rotation)
     target = A.blend_attractor(alpha, stroke.start_position, setup.box_position)
     back = gave_up | (state.status == ControllerStatus.RETREATED)
     target = jnp.where(back, setup.box_position, target)
@@ -521,7 +528,9 @@ def controller_step(state: ControllerState, q, dq, estimate: TargetEstimate, pla
     in_toss = (P_ == P.TOSS) | (P_ == P.RELEASE)
     dq_target = jnp.where(P_ == P.RELEASE, mp.dq_release,
                           dq_ref_stroke + cfg.stroke_gain * (q_ref_stroke - q_safe))
-    j_e = gk.jac_e
+    j_e = jnp.concatenate([jnp.concatenate([tools.jacobian[0], jnp.zeros_like(
+        tools.jacobian[0])], axis=1), jnp.concatenate([jnp.zeros_like(tools.jacobian[1]),
+                                                       tools.jacobian[1]], axis=1)])
     t_des = jnp.where(in_toss, j_e @ dq_target, t_des)
     q_ref = jnp.where(moving_reach, setup.q_grasp, setup.q_standby)
     q_ref = jnp.where(P_ == P.TRANSPORT, jnp.where(alpha > 0.5, q0, setup.q_grasp), q_ref)
@@ -530,9 +539,11 @@ def controller_step(state: ControllerState, q, dq, estimate: TargetEstimate, pla
     held = grasped | (P_ == P.RELEASE)
     # The grab is an impact: the pads' relative velocity vanishes at contact (the
     # acceleration limits of that tick are measured from the rigid part of the motion).
-    jac_rel = relative_jacobian(tools, setup.box_width)
-    rigid_prev = state.dq_prev - jnp.linalg.pinv(jac_rel) @ (jac_rel @ state.dq_prev)
-    dq_prev = jnp.where(grab_done, rigid_prev, state.dq_prev)
+    def rigid_prev():
+        jac_rel = relative_jacobian(tools, setup.box_width)
+        return state.dq_prev - jnp.linalg.pinv(jac_rel) @ (jac_rel @ state.dq_prev)
+
+    dq_prev = jax.lax.cond(grab_done, rigid_prev, lambda: state.dq_prev)
     idle = (P_ == P.STANDBY) | (P_ == P.DONE)
 
     def solve(_):
@@ -572,7 +583,8 @@ def controller_step(state: ControllerState, q, dq, estimate: TargetEstimate, pla
         release_time=jnp.where(release, time, state.release_time), late=late)
     return new_state, Command(cmd, release, held & ~placed, new_phase.astype(jnp.int32),
                               status.astype(jnp.int32), beta, alpha, due, x_box,
-                              gk.jac_o[:3] @ cmd)
+                              0.5 * (tools.jacobian[0][:3] @ cmd[:7]
+                                     + tools.jacobian[1][:3] @ cmd[7:]))
 
 
 def box_grasp_pads(setup: ControllerSetup):

@@ -21,7 +21,9 @@ One QP per control tick (200 Hz), solved with ``jaxtoss.planning.qp``:
   explicit 200 Hz integration leaves an O(dt^2) drift per tick, which the feedback removes).
   The equality is eliminated on the null space of ``J_rel`` (one SVD), as in the release SQP.
 
-The QP has 14 unknowns when free and 8 when grasped; ``ik_step`` returns the joint velocity
+The QP has 14 unknowns when free and 8 when grasped. Most ticks no bound is active: the
+unconstrained minimiser (one Cholesky solve) is then the QP's exact solution and the interior
+point runs only on the ticks where it leaves the bounds. ``ik_step`` returns the joint velocity
 and whether the QP converged (a failed QP gives the previous command within this tick's
 bounds: the robot slows down within its acceleration limits rather than stopping dead).
 
@@ -36,6 +38,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.scipy.linalg import cho_factor, cho_solve
 
 from jaxtoss._precision import highest_precision
 from jaxtoss.planning import qp
@@ -120,6 +123,21 @@ def joint_bounds(robot: DualArm, q, dq_prev, dt):
     return jnp.where(bad, mid, lo), jnp.where(bad, mid, hi)
 
 
+def _interior_or_qp(P, c, to_dq, lo, hi, qp_solve):
+    """The QP's solution when no bound is active, else ``qp_solve``'s: ``(dq, ok)``.
+
+    The unconstrained minimiser ``-P^-1 c`` (one Cholesky solve; ``P`` is positive definite:
+    the steering and damping terms) is the QP's exact solution whenever its joint velocities
+    ``to_dq(x)`` lie within ``[lo, hi]`` (the KKT conditions hold with zero multipliers); only
+    the ticks where a bound is active pay for the interior point (under ``jax.vmap`` both
+    branches run).
+    """
+    x = -cho_solve(cho_factor(P), c)
+    dq = to_dq(x)
+    inside = jnp.all(jnp.isfinite(dq)) & jnp.all(dq >= lo) & jnp.all(dq <= hi)
+    return jax.lax.cond(inside, lambda _: (dq, jnp.ones((), bool)), qp_solve, None)
+
+
 @highest_precision
 def ik_step(robot: DualArm, tools: ToolKinematics, q, dq_prev, twist, q_ref, grasped,
             box_width, dq_ref=None, weights=None, cfg: IKConfig = IKConfig(),
@@ -163,8 +181,12 @@ def ik_step(robot: DualArm, tools: ToolKinematics, q, dq_prev, twist, q_ref, gra
     e = grasp_error(tools.rotation, tools.position, box_width)
 
     def free(_):
-        sol = qp.solve(qp.make_qp(P, c, lower=lo, upper=hi), backend=backend, settings=cfg.qp)
-        return jnp.where(sol.converged, sol.x, jnp.clip(dq_prev, lo, hi)), sol.converged
+        def ipm(_):
+            sol = qp.solve(qp.make_qp(P, c, lower=lo, upper=hi), backend=backend,
+                           settings=cfg.qp)
+            return jnp.where(sol.converged, sol.x, jnp.clip(dq_prev, lo, hi)), sol.converged
+
+        return _interior_or_qp(P, c, lambda x: x, lo, hi, ipm)
 
     def held(_):
         jac = relative_jacobian(tools, box_width)
@@ -173,12 +195,16 @@ def ik_step(robot: DualArm, tools: ToolKinematics, q, dq_prev, twist, q_ref, gra
         # The correction rate is capped so that it never asks more than the limits give.
         b = jnp.clip(-cfg.grasp_gain * e, -cfg.max_correction, cfg.max_correction)
         x_p = vt[:_GRASP_RANK].T @ ((u.T @ b) / s)  # the particular solution pinv(J_rel) b
-        prob = qp.make_qp(null.T @ P @ null, null.T @ (P @ x_p + c), A_ineq=null,
-                          l_ineq=lo - x_p, u_ineq=hi - x_p)
-        sol = qp.solve(prob, backend=backend, settings=cfg.qp)
-        # A failed QP: keep the previous motion's rigid part, slowed within the limits.
-        fallback = null @ (null.T @ jnp.clip(dq_prev, lo, hi))
-        return jnp.where(sol.converged, x_p + null @ sol.x, fallback), sol.converged
+        p_red, c_red = null.T @ P @ null, null.T @ (P @ x_p + c)
+
+        def ipm(_):
+            prob = qp.make_qp(p_red, c_red, A_ineq=null, l_ineq=lo - x_p, u_ineq=hi - x_p)
+            sol = qp.solve(prob, backend=backend, settings=cfg.qp)
+            # A failed QP: keep the previous motion's rigid part, slowed within the limits.
+            fallback = null @ (null.T @ jnp.clip(dq_prev, lo, hi))
+            return jnp.where(sol.converged, x_p + null @ sol.x, fallback), sol.converged
+
+        return _interior_or_qp(p_red, c_red, lambda y: x_p + null @ y, lo, hi, ipm)
 
     dq, ok = jax.lax.cond(grasped, held, free, None)
     return IKResult(dq, ok, jnp.where(grasped, e, 0.0))

@@ -384,6 +384,16 @@ def _solve_many(robot, tmap, target, eta, q0, r_des, box_width, cfg, backend):
     return jax.vmap(lambda t, e: fn(t, e, q0, r_des, box_width))(target, eta)
 
 
+@functools.lru_cache(maxsize=32)
+def _sharded_many(cfg, backend):
+    """``_solve_many`` with the batch last, one function object per settings (so that
+    ``parallel.shard_apply`` compiles once per settings and device set)."""
+    def fn(robot, tmap, q0, r_des, box_width, target, eta):
+        return _solve_many(robot, tmap, target, eta, q0, r_des, box_width, cfg, backend)
+
+    return fn
+
+
 def _solve_loop(robot, tmap, target, eta, q0, r_des, box_width, cfg, backend):
     """One jitted single solve per point (one compilation for every batch size)."""
     target, eta = np.asarray(target), np.asarray(eta)
@@ -472,8 +482,8 @@ def solve_release(landing_position, eta, *, robot: DualArm | None = None, q0=Non
 def solve_release_batch(landing_positions, eta, *, robot: DualArm | None = None, q0=None,
                         release_orientation=None, box_size=PAPER_BOX_SIZE, backend: str = "jax",
                         config: ReleaseConfig = ReleaseConfig(), throwing_map_=None,
-                        chunk_size: int | None = None, method: str | None = None
-                        ) -> ReleaseState:
+                        chunk_size: int | None = None, method: str | None = None,
+                        devices=None) -> ReleaseState:
     """``solve_release`` over many landing points and eta (for the tossable workspace).
 
     Args:
@@ -486,6 +496,9 @@ def solve_release_batch(landing_positions, eta, *, robot: DualArm | None = None,
         point: each stops as soon as it is done and skips untaken branches; the fast choice
         on a CPU, and compiled once for every batch size). None: ``"loop"`` on a CPU,
         ``"vmap"`` otherwise.
+      devices: with ``"vmap"``, split each chunk over these devices
+        (``jaxtoss.parallel.device_list``: an int is the first that many local devices); the
+        states equal the one-device ones (``tests/test_parallel.py``).
       Others: as in ``solve_release``; the jax backend is the one that batches on a GPU.
 
     Returns:
@@ -508,8 +521,23 @@ def solve_release_batch(landing_positions, eta, *, robot: DualArm | None = None,
     robot, tmap, q0, r_des, width = _inputs(robot, throwing_map_, q0, release_orientation,
                                             box_size, dtype)
     n = x.shape[0]
+    if n == 0:  # nothing to solve: empty leaves of the right shapes
+        one = functools.partial(_solve_one, cfg=config, backend=backend)
+        shapes = jax.eval_shape(one, robot, tmap, jnp.zeros(3, dtype), jnp.zeros((), dtype),
+                                q0, r_des, width)
+        return jax.tree.map(lambda a: jnp.zeros((0,) + a.shape, a.dtype), shapes)
     chunk = n if chunk_size is None else int(chunk_size)
-    solve = _solve_many if method == "vmap" else _solve_loop
-    parts = [solve(robot, tmap, x[s:s + chunk], e[s:s + chunk], q0, r_des, width, config,
-                   backend) for s in range(0, n, chunk)]
+    if chunk < 1:
+        raise ValueError(f"chunk_size: expected an int >= 1, got {chunk_size!r}")
+    if method == "vmap" and devices is not None:
+        from jaxtoss import parallel  # noqa: PLC0415 (only sharded batches need it)
+
+        fn = _sharded_many(config, backend)
+        parts = [parallel.shard_apply(fn, (x[s:s + chunk], e[s:s + chunk]),
+                                      (robot, tmap, q0, r_des, width), devices=devices)
+                 for s in range(0, n, chunk)]
+    else:
+        solve = _solve_many if method == "vmap" else _solve_loop
+        parts = [solve(robot, tmap, x[s:s + chunk], e[s:s + chunk], q0, r_des, width, config,
+                       backend) for s in range(0, n, chunk)]
     return jax.tree.map(lambda *a: jnp.concatenate(a), *parts)

@@ -1,0 +1,265 @@
+"""The closed-loop agent: target estimation, 10 Hz re-plans and the 200 Hz controller.
+
+The agent is everything on the robot's side of an episode, the same for every plant (the
+kinematic simulation of ``jaxtoss.sim.kinematic``; the physics backends): it sees the tray
+only through motion-capture frames and the robot only through its measured joint state, and
+returns joint-velocity commands. A plant drives it, at every control tick ``k`` (200 Hz):
+
+1. ``mocap_frame(scenario, k)``: which 120 Hz motion-capture frame falls in this tick;
+2. ``agent_observe``: the estimator (``jaxtoss.motion.estimation``: Savitzky-Golay and a
+   constant-velocity Kalman filter) takes the frame's measured tray position, if any;
+3. at the start of every period of ``replan_period`` ticks, ``agent_replan``: the toss is
+   planned again from the current estimate (``jaxtoss.planning.plan_kernel``, Sec. 5, warm-
+   started from the previous plan's release configuration) with its stroke
+   (``jaxtoss.motion.controller.motion_plan``);
+4. ``agent_act``: the controller (``controller_step``, Sec. 6, Eq. 31, 36, 38-41) maps the
+   measured ``(q, dq)`` to a ``Command``, and the release (actual and planned) is recorded.
+
+Where the re-plan runs: inside the episode's program (inside jit), at the 10 Hz boundaries of
+the loop, and only while in standby: the robot commits to the plan when it leaves standby
+(the paper's adaptation, beta and alpha, then absorbs the target's perturbations), except
+while it holds the box before the stroke and the target no longer approaches the committed
+intercept (pulled back, or past it): then it re-plans at 10 Hz and takes the first OK plan.
+While the start is far (more than ``replan_lookahead`` ahead) it re-plans at 1 Hz only. Why
+inside jit: whole batches of episodes run as one program (``jax.vmap`` on a GPU, ``lax.map``
+on a CPU, where each episode skips the work it does not need); a host-side re-plan would
+stop every episode at every period and serialise them.
+
+All functions are single-instance and pure (batch with ``jax.vmap`` or ``lax.map``).
+
+References:
+  M. Bombile, A. Billard, Sec. 5-7 (planning, the controller and its experiments).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxtoss.motion import controller as C
+from jaxtoss.motion import estimation as E
+from jaxtoss.planning import planner as P
+from jaxtoss.planning.interception import InterceptConfig
+from jaxtoss.planning.release import ReleaseStatus
+from jaxtoss.planning.robot_motion import MotionEstimateConfig
+from jaxtoss.robot import dual_grasp_kinematics
+from jaxtoss.sim import scenario as S
+
+__all__ = [
+    "AgentState",
+    "KinematicConfig",
+    "Models",
+    "Record",
+    "agent_act",
+    "agent_init",
+    "agent_observe",
+    "agent_replan",
+    "mocap_frame",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class KinematicConfig:
+    """Settings of the agent and the episodes (hashable: static under jit).
+
+    Attributes:
+      controller: ``ControllerConfig``.
+      planner: ``PlannerConfig`` of the re-plans in standby.
+      carry_planner: ``PlannerConfig`` of the re-plans with the box in hand (a lost plan):
+        the robot's path estimate runs at the transport's gain (``ControllerConfig.
+        transport_gain``, 4 1/s), not the reach's slower 1.5, since the box is already held,
+        and intercepts no sooner than 1.2 s ahead (transport, stroke and flight take ~0.9 s:
+        the plan must leave the robot time to get there).
+      estimator: ``EstimatorConfig``.
+      replan_period: ticks between two re-plans (20: 10 Hz at 200 Hz, the paper's rate).
+      replan_lookahead: re-plan every period only while the robot is due to start within
+        this time, or has no usable plan (s)...
+      slow_replan_every: ... otherwise every this many periods (the target is far: the plan
+        cannot change the robot's motion yet; 10: 1 Hz).
+    """
+
+    controller: C.ControllerConfig = C.ControllerConfig()
+    planner: P.PlannerConfig = P.PlannerConfig()
+    carry_planner: P.PlannerConfig = P.PlannerConfig(
+        motion=MotionEstimateConfig(gain=4.0), intercept=InterceptConfig(min_time=1.2))
+    estimator: E.EstimatorConfig = E.EstimatorConfig()
+    replan_period: int = 20
+    replan_lookahead: float = 0.5
+    slow_replan_every: int = 10
+
+    def __post_init__(self):
+        for name in ("replan_period", "slow_replan_every"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)!r}")
+        if not self.replan_lookahead >= 0:
+            raise ValueError(f"replan_lookahead: expected >= 0, got {self.replan_lookahead!r}")
+
+
+class Models(NamedTuple):
+    """The constant inputs of an episode (pytrees, built once by the front)."""
+
+    robot: object  # DualArm
+    tmap: object  # ThrowingMap
+    workspace: object  # TossableWorkspace
+    setup: C.ControllerSetup
+    q_grasp: jax.Array  # (14,) start of the first release solve
+    box_size: jax.Array  # (3,)
+    eta: jax.Array  # ()
+    r_des: jax.Array  # (3, 3)
+
+
+class Record(NamedTuple):
+    """What the agent did, for the episode's outcome (times in s, inf: never).
+
+    Attributes:
+      released: () bool, the box was released.
+      release_time: () time of the release.
+      release_position, release_velocity: (3,) the box at release, as commanded (the pads'
+        midpoint at the measured ``q``, ``J_o dq``).
+      planned_position, planned_velocity: (3,) the plan's release state at that tick.
+      started: () time the robot left standby.
+      back: () time it was back at standby (DONE) after leaving.
+      ever_planned: () bool, a re-plan ran at least once.
+      plan_time: () when the plan in force was made.
+    """
+
+    released: jax.Array
+    release_time: jax.Array
+    release_position: jax.Array
+    release_velocity: jax.Array
+    planned_position: jax.Array
+    planned_velocity: jax.Array
+    started: jax.Array
+    back: jax.Array
+    ever_planned: jax.Array
+    plan_time: jax.Array
+
+
+class AgentState(NamedTuple):
+    """The agent's memory between ticks.
+
+    Attributes:
+      tick: () int32 control ticks so far.
+      ctrl: ``ControllerState``.
+      est: ``EstimatorState``.
+      plan: ``TossPlan`` of the last re-plan; mplan: its ``MotionPlan``.
+      record: ``Record``.
+    """
+
+    tick: jax.Array
+    ctrl: C.ControllerState
+    est: E.EstimatorState
+    plan: P.TossPlan
+    mplan: C.MotionPlan
+    record: Record
+
+
+def _plan_from(models: Models, est: E.TargetEstimate, q0, planner, start=None):
+    return P.plan_kernel(models.robot, models.tmap, models.workspace, est.position,
+                         est.velocity, models.eta, q0, models.box_size, models.r_des, planner,
+                         robot_position=start)
+
+
+def agent_init(models: Models, cfg: KinematicConfig) -> AgentState:
+    """The agent at rest in standby, with a blank plan (not OK: no estimate yet)."""
+    dtype = models.q_grasp.dtype
+    inf = jnp.asarray(jnp.inf, dtype)
+    zero3 = jnp.zeros(3, dtype)
+    blank_est = E.TargetEstimate(zero3, zero3, jnp.zeros((), dtype), jnp.zeros((6, 6), dtype),
+                                 jnp.int32(0))
+    blank_plan = jax.tree.map(jnp.zeros_like, jax.eval_shape(
+        lambda e, q: _plan_from(models, e, q, cfg.planner), blank_est, models.q_grasp))
+    blank_plan = blank_plan._replace(status=jnp.int32(P.PlanStatus.NO_INTERCEPT),
+                                     release=blank_plan.release._replace(q=models.q_grasp))
+    blank_mplan = C.motion_plan(models.robot, blank_plan, models.setup, cfg.controller)
+    blank_mplan = blank_mplan._replace(ok=jnp.zeros((), bool))
+    ctrl0 = C.init_controller(blank_mplan, models.setup.q_standby)
+    est0 = E.init(cfg.estimator, dtype=dtype)
+    rec0 = Record(jnp.zeros((), bool), inf, zero3, zero3, zero3, zero3, inf, inf,
+                  jnp.zeros((), bool), jnp.zeros((), dtype))
+    return AgentState(jnp.int32(0), ctrl0, est0, blank_plan, blank_mplan, rec0)
+
+
+def mocap_frame(scenario: S.Scenario, tick, dtype=None):
+    """The motion-capture frame of control tick ``tick``: ``(t_frame, new_frame)``.
+
+    The frames of ``(t - dt, t]`` (at most one at 120 Hz / 200 Hz): ``t_frame`` () the time
+    of the latest frame at or before the tick (``dtype``, JAX's default float when None),
+    ``new_frame`` () bool, it falls in this tick (always at tick 0).
+    """
+    tick = jnp.asarray(tick, jnp.int32)
+    rate_ratio = scenario.measurement_rate / scenario.control_rate
+    f_now = jnp.floor(tick * rate_ratio).astype(jnp.int32)
+    f_before = jnp.floor((tick - 1) * rate_ratio).astype(jnp.int32)
+    dtype = jnp.zeros(()).dtype if dtype is None else dtype
+    t_frame = f_now.astype(dtype) / scenario.measurement_rate
+    return t_frame, (f_now > f_before) | (tick == 0)
+
+
+def agent_observe(agent: AgentState, z, t_frame, new_frame, cfg: KinematicConfig) -> AgentState:
+    """The estimator takes the frame ``z`` (3,) measured at ``t_frame`` when ``new_frame``."""
+    est = jax.lax.cond(new_frame, lambda e: E.update(e, z, t_frame, cfg.estimator),
+                       lambda e: e, agent.est)
+    return agent._replace(est=est)
+
+
+def agent_replan(agent: AgentState, q, t, models: Models, cfg: KinematicConfig) -> AgentState:
+    """The 10 Hz re-plan (see the module docstring); call it at the start of every period
+    of ``cfg.replan_period`` ticks, with the measured joints ``q`` (14,) at time ``t``."""
+    ctrl, rec, plan = agent.ctrl, agent.record, agent.plan
+    dtype = rec.plan_time.dtype
+    estimate = E.estimate(agent.est, t, cfg.estimator)
+    waiting = ctrl.phase == C.Phase.STANDBY
+    # 10 Hz near the start (or without a usable plan), slower while the start is far.
+    index = agent.tick // cfg.replan_period
+    soon = (~agent.mplan.ok) | (rec.plan_time + plan.start_time - t < cfg.replan_lookahead)
+    due = soon | (index % cfg.slow_replan_every == 0)
+    # Holding the box before the stroke with the committed intercept lost: re-plan at
+    # 10 Hz (the controller adopts an OK plan; ``ControllerConfig.replan_alpha``).
+    lost = (ctrl.phase == C.Phase.TRANSPORT) & (
+        (ctrl.alpha < cfg.controller.replan_alpha) | ctrl.late)
+    usable = (waiting & due | lost) & (estimate.status == E.EstimatorStatus.OK)
+    # Warm start from the last plan's release configuration while it holds the box.
+    warm = (plan.release.status != ReleaseStatus.BAD_START) & jnp.all(
+        jnp.isfinite(plan.release.q)) & rec.ever_planned
+    q0 = jnp.where(warm, plan.release.q, models.q_grasp)
+
+    def replan(_):
+        # The robot's path starts at the pallet, or where the box is when it is held.
+        start = jnp.where(lost, dual_grasp_kinematics(models.robot, q).object_position,
+                          jnp.asarray(cfg.planner.pick_position, dtype))
+        new = jax.lax.cond(lost,
+                           lambda: _plan_from(models, estimate, q0, cfg.carry_planner, start),
+                           lambda: _plan_from(models, estimate, q0, cfg.planner, start))
+        return new, C.motion_plan(models.robot, new, models.setup, cfg.controller)
+
+    plan, mplan = jax.lax.cond(usable, replan, lambda _: (plan, agent.mplan), None)
+    record = rec._replace(ever_planned=rec.ever_planned | usable,
+                          plan_time=jnp.where(usable, t, rec.plan_time))
+    return agent._replace(plan=plan, mplan=mplan, record=record)
+
+
+def agent_act(agent: AgentState, q, dq, t, models: Models, cfg: KinematicConfig):
+    """One control tick: ``(AgentState, Command)`` from the measured ``q``, ``dq`` (14,) at
+    time ``t``; the release (actual and planned) and the start / return times recorded."""
+    estimate = E.estimate(agent.est, t, cfg.estimator)
+    state, cmd = C.controller_step(agent.ctrl, q, dq, estimate, agent.mplan, t, models.robot,
+                                   models.setup, cfg.controller)
+    r, phase0 = agent.record, agent.ctrl.phase
+    rel = cmd.release & ~r.released
+    left = (phase0 == C.Phase.STANDBY) & (state.phase != C.Phase.STANDBY)
+    home = (state.phase == C.Phase.DONE) & (phase0 != C.Phase.DONE)
+    record = Record(
+        released=r.released | rel,
+        release_time=jnp.where(rel, t, r.release_time),
+        release_position=jnp.where(rel, cmd.object_position, r.release_position),
+        release_velocity=jnp.where(rel, cmd.object_velocity, r.release_velocity),
+        planned_position=jnp.where(rel, state.plan.release_position, r.planned_position),
+        planned_velocity=jnp.where(rel, state.plan.release_velocity, r.planned_velocity),
+        started=jnp.where(left & jnp.isinf(r.started), t, r.started),
+        back=jnp.where(home, t, r.back),
+        ever_planned=r.ever_planned, plan_time=r.plan_time)
+    return agent._replace(tick=agent.tick + 1, ctrl=state, record=record), cmd
