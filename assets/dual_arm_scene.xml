@@ -20,6 +20,12 @@ World frame = dual-arm frame: origin midway between the two bases at base height
   mocap tray does not carry boxes). The tray body frame is the centre of its landing surface,
   at (0.75, y, 0.25) with y = the slide's qpos: the paper's target point. Keyframe "start" puts
   the tray at y = 2.0, where the paper's trials began (Fig. 16). Rims 0.02 m high (our choice).
+* Grasp: the weld equality "grasp" (box to the left pad's tool body) starts inactive; the
+  simulator switches it on when the controller holds the box, with the relative pose measured at
+  that moment written into eq_data ([3:6] box position in the tool frame, [6:10] quaternion),
+  and off at the release (jaxtoss.sim.scene).
+* Drag: air density 0 here; the paper's drag (Eq. 7) is applied by the simulator to the flying
+  box as an external force (jaxtoss.sim.drag).
 * Collision bits: contype/conaffinity 1 = environment and objects, 2 = arm link capsules
   (no self-collision), 4 = pads. The box (conaffinity 7) touches all of them; set it to 5 to
   drop link-box contacts (cheaper in MJX). Only primitive geoms; no cylinder (MJX has no
@@ -27,7 +33,10 @@ World frame = dual-arm frame: origin midway between the two bases at base height
 -->
 <mujoco model="jaxtoss_dual_arm">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.002" integrator="implicitfast" jacobian="sparse"/>
+  <!-- 2.5 ms divides the 5 ms control period (2 physics steps per tick); the box's contact
+       timeconst (solref 0.005) is 2 steps, MuJoCo's lower bound. Solver iterations are few but
+       >= 2 (mjx-notes: 1 gives wrong physics); the same model runs in MuJoCo C and MJX. -->
+  <option timestep="0.0025" integrator="implicitfast" jacobian="sparse" iterations="8" ls_iterations="8"/>
   <visual>
     <global offwidth="1280" offheight="960"/>
   </visual>
@@ -76,6 +85,10 @@ World frame = dual-arm frame: origin midway between the two bases at base height
     <!-- the tray rides on its slide joint, not on the belt -->
     <exclude body1="tray" body2="world"/>
   </contact>
+  <equality>
+    <!-- box held by the left pad: on at grasp, off at release (eq_active, per episode) -->
+    <weld name="grasp" body1="left/tool" body2="box" active="false" relpose="0 0 0 1 0 0 0"/>
+  </equality>
   <actuator>
     <velocity name="belt" joint="tray_slide" kv="2000" ctrlrange="-1.5 1.5"/>
   </actuator>

@@ -41,6 +41,7 @@ import numpy as np
 from jaxtoss import status as _status
 
 __all__ = [
+    "PHYSICS_FIELDS",
     "STATUS_PRECEDENCE",
     "EpisodeStatus",
     "Episodes",
@@ -141,6 +142,19 @@ class Episodes(NamedTuple):
       landing_time: (E,) time of the landing (s).
       cycle_time: (E,) from the robot leaving standby to its return there (s).
       trace: None, or a ``Trace`` of a few episodes.
+
+    Physics outcomes (``backend="mujoco"`` / ``"mjx"``; None on the kinematic backend, which
+    has no contact, no torque and no rest):
+      rests_in_tray: (E,) bool, the box at rest inside the tray at the episode's end: its
+        centre over the tray, lying on the tray's floor (not on a rim), slow relative to the
+        tray (``PhysicsConfig``): the task's real success.
+      impact_speed: (E,) the box's speed relative to the tray just before the landing (m/s).
+      landing_gap: (E, 3) the simulated landing point minus the planner's flight model's
+        (Eq. 8, ``jaxtoss.flight.projectile.landing``) from the same actual release state (m).
+      energy: (E,) Eq. 42: the sum over the 14 joints of the integral of |dq_i| |tau_i| over
+        the cycle (standby to standby; J).
+      sim_time: (E,) the simulated time of the episode, to its end (s; for the simulators'
+        step rates).
     """
 
     status: jax.Array
@@ -156,6 +170,15 @@ class Episodes(NamedTuple):
     landing_time: jax.Array
     cycle_time: jax.Array
     trace: Trace | None = None
+    rests_in_tray: jax.Array | None = None
+    impact_speed: jax.Array | None = None
+    landing_gap: jax.Array | None = None
+    energy: jax.Array | None = None
+    sim_time: jax.Array | None = None
+
+
+#: The fields only the physics backends fill (None on the kinematic one).
+PHYSICS_FIELDS = ("rests_in_tray", "impact_speed", "landing_gap", "energy", "sim_time")
 
 
 def in_tray(landing_error, tray_size, box_size=None) -> jax.Array:
@@ -372,7 +395,10 @@ def summarize(episodes: Episodes, *, radii: Sequence[float] = (0.05, 0.10),
       ``release`` (None when no episode has both an actual and a planned release position,
       else ``n`` and the distributions of ``position_error`` (m), ``speed_error_percent``
       and ``direction_error_deg``, all as absolute values, each over the episodes where it
-      exists (``ReleaseAccuracy``)); ``confidence``.
+      exists (``ReleaseAccuracy``)); with the physics fields (else None):
+      ``rests_in_tray`` (``count``, ``fraction``, ``ci``), ``impact_speed``, ``landing_gap``
+      (distribution of its norm), ``energy`` and ``sim_time`` (distributions over the
+      episodes where they are finite); ``confidence``.
 
     Raises:
       ValueError: no episodes, bad shapes, or a confidence outside (0, 1).
@@ -414,7 +440,21 @@ def summarize(episodes: Episodes, *, radii: Sequence[float] = (0.05, 0.10),
             "direction_error_deg": _distribution(acc.direction_error_deg[velocity],
                                                  confidence),
         }
+    physics = {name: None for name in PHYSICS_FIELDS}
+    if episodes.rests_in_tray is not None:
+        rests = np.asarray(episodes.rests_in_tray).astype(bool).ravel()
+        physics["rests_in_tray"] = _fraction(int(rests.sum()), n, confidence)
+        gap = np.asarray(episodes.landing_gap, dtype=float).reshape(n, 3)
+        gap_ok = np.all(np.isfinite(gap), axis=-1)
+        physics["landing_gap"] = _distribution(np.linalg.norm(gap[gap_ok], axis=-1),
+                                               confidence)
+        for name in ("impact_speed", "energy", "sim_time"):
+            if getattr(episodes, name) is None:
+                continue
+            x = np.asarray(getattr(episodes, name), dtype=float).ravel()
+            physics[name] = _distribution(x[np.isfinite(x)], confidence)
     return {
+        **physics,
         "count": n,
         "status_counts": counts,
         "landed": int(landed.sum()),
@@ -451,6 +491,12 @@ def concatenate_episodes(parts: Sequence[Episodes]) -> Episodes:
     for name in Episodes._fields:
         if name == "trace":
             continue
+        present = [getattr(p, name) is not None for p in parts]
+        if name in PHYSICS_FIELDS and not any(present):
+            fields[name] = None
+            continue
+        if not all(present):
+            raise ValueError(f"{name}: present in some parts only")
         try:
             fields[name] = jnp.concatenate([jnp.asarray(getattr(p, name)) for p in parts])
         except (TypeError, ValueError) as e:
@@ -482,7 +528,7 @@ def as_columns(episodes: Episodes) -> dict[str, np.ndarray]:
     out["status"] = status
     out["status_name"] = np.asarray([_status_name(int(c)) for c in status], dtype=object)
     for name in Episodes._fields:
-        if name in ("status", "trace"):
+        if name in ("status", "trace") or getattr(episodes, name) is None:
             continue
         a = np.asarray(getattr(episodes, name))
         if a.ndim == 2:

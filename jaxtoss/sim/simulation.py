@@ -11,8 +11,11 @@ default) or ``vmap`` (all in lock-step: the GPU default). A few episodes (``n_tr
 run again with their per-tick time series, for figures (``Episodes.trace``).
 
 Backends: ``"kinematic"`` (``jaxtoss.sim.kinematic``: commanded joint velocities integrated
-exactly, the box carried rigidly, flown by the exact model). The physics backends
-(``"mujoco"``, ``"mjx"``) are not part of this version.
+exactly, the box carried rigidly, flown by the exact model); ``"mujoco"`` (MuJoCo C on the
+host, ``jaxtoss.sim.plant_mujoco``: one episode after the other, the agent jitted per tick)
+and ``"mjx"`` (``jaxtoss.sim.plant_mjx``: the batch as one program, ``map`` or ``vmap``),
+both in rigid-body physics with the same agent (``jaxtoss.sim.physics``, settings
+``PhysicsConfig``; ``docs/simulation.md``). Traces (``n_trace``) are the kinematic backend's.
 """
 
 from __future__ import annotations
@@ -33,11 +36,12 @@ from jaxtoss.planning import release
 from jaxtoss.planning.workspace import TossableWorkspace
 from jaxtoss.sim import episodes as EP
 from jaxtoss.sim import kinematic as K
+from jaxtoss.sim import physics as PH
 from jaxtoss.sim import scenario as S
 
 __all__ = ["BACKENDS", "METHODS", "prepare_models", "simulate"]
 
-BACKENDS = ("kinematic",)
+BACKENDS = ("kinematic", "mujoco", "mjx")
 METHODS = ("map", "vmap")
 
 
@@ -118,12 +122,14 @@ def simulate(scenario: S.Scenario | None = None, *, backend: str = "kinematic",
              n_episodes: int = 100, key=None, adaptation: bool = True,
              config: K.KinematicConfig | None = None, models: K.Models | None = None,
              n_trace: int = 0, method: str | None = None, batch_size: int | None = None,
-             progress: Callable[[str], None] | None = None) -> EP.Episodes:
+             progress: Callable[[str], None] | None = None,
+             physics: PH.PhysicsConfig | None = None, threads: int = 1,
+             keys=None) -> EP.Episodes:
     """Simulate ``n_episodes`` episodes of ``scenario`` closed loop.
 
     Args:
       scenario: ``Scenario``; ``Scenario()`` (the paper's constant 0.30 m/s trial) when None.
-      backend: ``"kinematic"``.
+      backend: ``"kinematic"``, ``"mujoco"`` or ``"mjx"`` (module docstring).
       n_episodes: episodes (>= 1).
       key: JAX PRNG key (``jax.random.key(0)`` when None); episode ``i`` uses
         ``jax.random.split(key, n_episodes)[i]``.
@@ -133,7 +139,14 @@ def simulate(scenario: S.Scenario | None = None, *, backend: str = "kinematic",
       n_trace: the first ``n_trace`` episodes also return their time series (``trace``).
       method: ``"map"`` or ``"vmap"`` (default: vmap on a GPU, map otherwise).
       batch_size: episodes per compiled call (default: all, at most 4096).
-      progress: called with one line after each batch.
+      progress: called with one line after each batch (each episode on ``"mujoco"``).
+      physics: ``PhysicsConfig`` of the physics backends (its ``agent`` is replaced by
+        ``config``); ``PhysicsConfig()`` when None.
+      threads: host threads over the episodes of ``backend="mujoco"`` (each its own
+        ``MjData`` and model copy; the results do not depend on it).
+      keys: (E,) the episodes' own keys instead of ``split(key, n_episodes)`` (a chunk of a
+        larger run: ``jax.random.split(key, N)[a:b]``); ``key`` and ``n_episodes`` are then
+        not used.
 
     Returns:
       ``Episodes`` over the ``n_episodes`` episodes (its ``trace`` None when ``n_trace`` is 0).
@@ -142,11 +155,15 @@ def simulate(scenario: S.Scenario | None = None, *, backend: str = "kinematic",
       ValueError: an unknown backend or method, a non-positive count, a wrong type.
     """
     scenario = S.Scenario() if scenario is None else scenario
+    if keys is not None:
+        if not jax.dtypes.issubdtype(jnp.asarray(keys).dtype, jax.dtypes.prng_key) \
+                or jnp.ndim(keys) != 1 or len(keys) < 1:
+            raise ValueError("keys: expected a 1-D array of JAX PRNG keys (jax.random.key)")
+        n_episodes = int(keys.shape[0])
     if not isinstance(scenario, S.Scenario):
         raise ValueError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
     if backend not in BACKENDS:
-        raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r} (the physics "
-                         "backends are not part of this version)")
+        raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
     if isinstance(n_episodes, bool) or not isinstance(n_episodes, (int, np.integer)) \
             or n_episodes < 1:
         raise ValueError(f"n_episodes: expected an int >= 1, got {n_episodes!r}")
@@ -167,7 +184,20 @@ def simulate(scenario: S.Scenario | None = None, *, backend: str = "kinematic",
         raise ValueError(f"batch_size: expected >= 1, got {batch_size!r}")
     key = jax.random.key(0) if key is None else key
     models = prepare_models(scenario, config) if models is None else models
-    keys = jax.random.split(key, int(n_episodes))
+    keys = jax.random.split(key, int(n_episodes)) if keys is None else keys
+    if backend != "kinematic":
+        if n_trace:
+            raise ValueError("n_trace: traces are the kinematic backend's; expected 0 for "
+                             f"backend {backend!r}")
+        physics = PH.PhysicsConfig() if physics is None else physics
+        if not isinstance(physics, PH.PhysicsConfig):
+            raise ValueError(f"physics: expected a PhysicsConfig, got {type(physics).__name__}")
+        physics = dataclasses.replace(physics, agent=config)
+        if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) \
+                or threads < 1:
+            raise ValueError(f"threads: expected an int >= 1, got {threads!r}")
+        return _simulate_physics(scenario, backend, models, keys, physics, method, batch_size,
+                                 progress, int(threads))
     parts, t0 = [], _time.perf_counter()
     for start in range(0, int(n_episodes), batch_size):
         chunk = keys[start:start + batch_size]
@@ -189,4 +219,52 @@ def simulate(scenario: S.Scenario | None = None, *, backend: str = "kinematic",
                          pos, vel, tr.target_position, tvel,
                          tr.target_estimate, tr.beta, tr.alpha, tr.phase)
         out = out._replace(trace=jax.tree.map(np.asarray, trace))
+    return jax.tree.map(jnp.asarray, out)
+
+
+@functools.lru_cache(maxsize=8)
+def _plant(backend, scenario, physics, box_position, setup_key):
+    """The physics plant of a configuration (cached: the MJX model is built once)."""
+    from jaxtoss.sim import plant_mjx, plant_mujoco
+
+    if backend == "mujoco":
+        return plant_mujoco.MujocoPlant(scenario, physics, box_position)
+    return plant_mjx.MjxPlant(scenario, physics, box_position, _SetupQ(setup_key))
+
+
+class _SetupQ:
+    def __init__(self, q):
+        self.q_standby = np.asarray(q)
+
+
+def _simulate_physics(scenario, backend, models, keys, physics, method, batch_size, progress,
+                      threads):
+    from jaxtoss.sim import plant_mjx, plant_mujoco
+
+    box = tuple(float(v) for v in np.asarray(models.setup.box_position))
+    q_standby = tuple(float(v) for v in np.asarray(models.setup.q_standby))
+    plant = _plant(backend, scenario, physics, box, q_standby)
+    n_episodes = keys.shape[0]
+    t0 = _time.perf_counter()
+    if backend == "mujoco":
+        def report(done):
+            if progress is not None:
+                rate = done / max(_time.perf_counter() - t0, 1e-9) * 60
+                progress(f"{done}/{n_episodes} episodes, {rate:.1f} per minute")
+
+        out = plant_mujoco.run_episodes(plant, models, keys, threads=threads, progress=report)
+        return jax.tree.map(jnp.asarray, out)
+    parts = []
+    for start in range(0, n_episodes, batch_size):
+        chunk = keys[start:start + batch_size]
+        n = chunk.shape[0]
+        if n < batch_size and start > 0:
+            chunk = jnp.concatenate([chunk, jnp.broadcast_to(chunk[-1:], (batch_size - n,))])
+        ep = plant_mjx.run_batch(plant, models, chunk, method)
+        parts.append(jax.tree.map(lambda a, n=n: np.asarray(a)[:n], ep))
+        if progress is not None:
+            done = start + n
+            rate = done / max(_time.perf_counter() - t0, 1e-9) * 60
+            progress(f"{done}/{n_episodes} episodes, {rate:.1f} per minute")
+    out = EP.concatenate_episodes(parts) if len(parts) > 1 else parts[0]
     return jax.tree.map(jnp.asarray, out)
