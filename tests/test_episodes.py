@@ -285,7 +285,10 @@ def test_episodes_is_a_pytree_through_jit():
     base = _episodes(4)
     out = jax.jit(lambda x: x)(base)
     assert isinstance(out, Episodes) and out.trace is None
-    assert len(jax.tree.leaves(out)) == len(Episodes._fields) - 1
+    # one leaf per array field; trace and the physics outcomes (None on this backend) have none
+    present = [f for f in Episodes._fields if getattr(base, f) is not None]
+    assert len(present) >= 12 and "trace" not in present
+    assert len(jax.tree.leaves(out)) == len(present)
     traced = jax.jit(lambda x: x)(base._replace(trace=_trace(2, 5)))
     assert isinstance(traced.trace, Trace) and traced.trace.q.shape == (2, 5, 14)
 
