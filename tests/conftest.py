@@ -2,12 +2,16 @@
 
 ``--x64`` (or ``JAXTOSS_X64=1``) runs the whole suite with ``jax_enable_x64``. Tests that need
 float64 for a reference comparison switch it on locally with ``jax.enable_x64(True)``.
+MuJoCo's GL backend is chosen when mujoco is first imported, by whichever test comes first, so
+it is set here: ``MUJOCO_GL=egl`` (headless; Mesa's EGL on the CPU machines) unless set.
 """
 
 import os
 
-import jax
-import pytest
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 
 def pytest_addoption(parser):
