@@ -71,6 +71,8 @@ def test_sharded_shooting_equals_one_device(sharded, devices):
 def test_sharded_two_stage_equals_one_device(sharded):
     for f in FIELDS:
         _same(sharded[f"two_stage_four_{f}"], sharded[f"two_stage_one_{f}"], f)
+    assert sharded["two_stage_one_converged"].shape == (9,)
+    assert not sharded["two_stage_four_converged"][5]  # straight above: on any device
 
 
 def test_sharded_release_states_equal_one_device(sharded):

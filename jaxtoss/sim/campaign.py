@@ -199,6 +199,13 @@ def figure_error_per_speed(rows: list[dict], path, run_ids=None, title: str = ""
     fig.suptitle((title + "\n" if title else "") +
                  f"within {SUCCESS_RADIUS * 100:.0f} cm / at rest in the tray: {txt}",
                  fontsize=8)
+    return _save(fig, path)
+
+
+def _save(fig, path) -> pathlib.Path:
+    """Lay out, write (PNG, 110 dpi, parent folders made) and close a figure."""
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -231,9 +238,4 @@ def figure_error_histograms(rows: list[dict], path, run_ids=None, title: str = "
     axes[0].legend(fontsize=7)
     if title:
         fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
