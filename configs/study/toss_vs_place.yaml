@@ -2,9 +2,9 @@
 # (E = sum_i int |qdot_i| |tau_i| dt) at 0.10-0.45 m/s.
 #   python experiments/study.py -m +study=toss_vs_place backend=mujoco \
 #     study.strategy=toss,place study.target_speed=0.10,0.20,0.30,0.45
-# NEEDS THE PHYSICS BACKEND: the place strategy (simulate(..., strategy=...)) and the joint
-# torques (Episodes.energy) come from the mujoco/mjx backends; on a simulate()
-# without them the job fails and says so (it never reports the kinematic toss as a result).
+# NEEDS A PHYSICS BACKEND: every backend runs both strategies (simulate(..., strategy=...)),
+# but the joint torques of the energy (Episodes.energy) come from the mujoco/mjx backends; on
+# the kinematic backend the job fails and says so (it never reports a result without them).
 defaults:
   - schema
   - _self_

@@ -12,7 +12,8 @@ certificate, the solver, restarts), ``workspace_model`` (``TossableWorkspace``, 
 ``workspace`` (how it is learned:
 release-solver labels and their GMM, Sec. 5), ``robot_motion`` (the robot's path under a
 linear DS, Eq. 35), ``interception`` (intercept and state-to-go, Eq. 32-37),
-``planner_kernel`` (``plan_kernel``), ``planner`` (``plan_toss`` / ``replan``). Imports only
+``planner_kernel`` (``plan_kernel``), ``planner`` (``plan_toss`` / ``replan``), ``placement``
+(``plan_place``: the pick-and-place baseline of Sec. 7.3 as a plan). Imports only
 from the stages before it (flight, learning, robot) and the utilities.
 """
 
@@ -21,6 +22,7 @@ from jaxtoss.planning import release_config, release_checks, release_qp, release
 from jaxtoss.planning import reach_bound, workspace_labels  # noqa: I001 (order)
 from jaxtoss.planning import workspace_model, workspace, robot_motion  # noqa: I001 (order)
 from jaxtoss.planning import interception, planner_kernel, planner  # noqa: I001 (order)
+from jaxtoss.planning import placement  # noqa: I001 (order)
 from jaxtoss.planning.interception import (
     Intercept,
     InterceptStatus,
@@ -31,6 +33,7 @@ from jaxtoss.planning.interception import (
     select_intercept,
     state_to_go,
 )
+from jaxtoss.planning.placement import PlaceConfig, place_kernel, plan_place
 from jaxtoss.planning.planner import (
     PlanCandidates,
     PlannerConfig,
@@ -68,6 +71,10 @@ __all__ = [
     "interception",
     "planner_kernel",
     "planner",
+    "placement",
+    "PlaceConfig",
+    "place_kernel",
+    "plan_place",
     "Intercept",
     "InterceptStatus",
     "RobotMotion",

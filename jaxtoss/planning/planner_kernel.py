@@ -236,6 +236,22 @@ def _candidate_times(workspace, p, v, offset, t_first, min_time, horizon, statio
     return out, have
 
 
+def _plan_inputs(target_position, target_velocity, eta, q0, box_size):
+    """The inputs of a plan in ``q0``'s dtype, checked: ``(p, v, eta, q0, box_size, valid)``,
+    finite placeholders where ``valid`` () is False (a non-finite input or a non-positive box
+    edge)."""
+    dtype = q0.dtype
+    p = jnp.asarray(target_position, dtype)
+    v = jnp.asarray(target_velocity, dtype)
+    eta = jnp.asarray(eta, dtype)
+    box_size = jnp.asarray(box_size, dtype)
+    valid = (jnp.all(jnp.isfinite(p)) & jnp.all(jnp.isfinite(v)) & jnp.isfinite(eta)
+             & jnp.all(jnp.isfinite(q0)) & jnp.all(jnp.isfinite(box_size))
+             & jnp.all(box_size > 0))
+    return (jnp.where(valid, p, 0.0), jnp.where(valid, v, 0.0), jnp.where(valid, eta, 0.0),
+            jnp.where(valid, q0, 0.0), jnp.where(valid, box_size, 0.26), valid)
+
+
 @highest_precision
 def plan_kernel(robot: DualArm, tmap, workspace, target_position, target_velocity, eta, q0,
                 box_size, r_des, cfg: PlannerConfig = PlannerConfig(),
@@ -263,22 +279,13 @@ def plan_kernel(robot: DualArm, tmap, workspace, target_position, target_velocit
       ``TossPlan``.
     """
     dtype = q0.dtype
-    p = jnp.asarray(target_position, dtype)
-    v = jnp.asarray(target_velocity, dtype)
-    eta = jnp.asarray(eta, dtype)
-    box_size = jnp.asarray(box_size, dtype)
+    p, v, eta, q0, box_size, valid = _plan_inputs(target_position, target_velocity, eta, q0,
+                                                  box_size)
     inf = jnp.asarray(jnp.inf, dtype)
     ic, mc, rc = cfg.intercept, cfg.motion, cfg.release
-    valid = (jnp.all(jnp.isfinite(p)) & jnp.all(jnp.isfinite(v)) & jnp.isfinite(eta)
-             & jnp.all(jnp.isfinite(q0)) & jnp.all(jnp.isfinite(box_size))
-             & jnp.all(box_size > 0))
     lo, hi = tmap.eta_range
     eta_ok = (eta >= lo - 1e-9) & (eta <= hi + 1e-9)
-    p = jnp.where(valid, p, 0.0)
-    v = jnp.where(valid, v, 0.0)
     eta = jnp.where(valid & eta_ok, eta, jnp.asarray(lo, dtype))
-    box_size = jnp.where(valid, box_size, 0.26)
-    q0 = jnp.where(valid, q0, 0.0)
     width = box_size[1]
     height = 0.5 * box_size[2] if cfg.land_on_surface else jnp.zeros((), dtype)
     offset = jnp.zeros(3, dtype).at[2].set(height)

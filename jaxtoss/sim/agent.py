@@ -41,6 +41,7 @@ import jax.numpy as jnp
 
 from jaxtoss.motion import controller as C
 from jaxtoss.motion import estimation as E
+from jaxtoss.planning import placement as PL
 from jaxtoss.planning import planner as P
 from jaxtoss.planning.interception import InterceptConfig
 from jaxtoss.planning.release import ReleaseStatus
@@ -49,6 +50,7 @@ from jaxtoss.robot import dual_grasp_kinematics
 from jaxtoss.sim import scenario as S
 
 __all__ = [
+    "STRATEGIES",
     "AgentState",
     "KinematicConfig",
     "Models",
@@ -59,6 +61,10 @@ __all__ = [
     "agent_replan",
     "mocap_frame",
 ]
+
+
+#: What the agent does with the box (Sec. 7.3): toss it, or place it (the paper's baseline).
+STRATEGIES = ("toss", "place")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,6 +85,10 @@ class KinematicConfig:
         this time, or has no usable plan (s)...
       slow_replan_every: ... otherwise every this many periods (the target is far: the plan
         cannot change the robot's motion yet; 10: 1 Hz).
+      strategy: ``"toss"`` (``plan_kernel``) or ``"place"`` (the pick-and-place baseline of
+        Sec. 7.3, ``jaxtoss.planning.placement.place_kernel``: the same phases, the box
+        carried over the intercept and released at the tray's velocity).
+      place: ``PlaceConfig`` of the place strategy.
     """
 
     controller: C.ControllerConfig = C.ControllerConfig()
@@ -89,8 +99,12 @@ class KinematicConfig:
     replan_period: int = 20
     replan_lookahead: float = 0.5
     slow_replan_every: int = 10
+    strategy: str = "toss"
+    place: PL.PlaceConfig = PL.PlaceConfig()
 
     def __post_init__(self):
+        if self.strategy not in STRATEGIES:
+            raise ValueError(f"strategy: expected one of {STRATEGIES}, got {self.strategy!r}")
         for name in ("replan_period", "slow_replan_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)!r}")
@@ -157,7 +171,12 @@ class AgentState(NamedTuple):
     record: Record
 
 
-def _plan_from(models: Models, est: E.TargetEstimate, q0, planner, start=None):
+def _plan_from(models: Models, est: E.TargetEstimate, q0, planner, cfg: KinematicConfig,
+               start=None):
+    if cfg.strategy == "place":
+        return PL.place_kernel(models.robot, est.position, est.velocity, models.eta, q0,
+                               models.box_size, models.r_des, planner, cfg.place,
+                               robot_position=start)
     return P.plan_kernel(models.robot, models.tmap, models.workspace, est.position,
                          est.velocity, models.eta, q0, models.box_size, models.r_des, planner,
                          robot_position=start)
@@ -171,7 +190,7 @@ def agent_init(models: Models, cfg: KinematicConfig) -> AgentState:
     blank_est = E.TargetEstimate(zero3, zero3, jnp.zeros((), dtype), jnp.zeros((6, 6), dtype),
                                  jnp.int32(0))
     blank_plan = jax.tree.map(jnp.zeros_like, jax.eval_shape(
-        lambda e, q: _plan_from(models, e, q, cfg.planner), blank_est, models.q_grasp))
+        lambda e, q: _plan_from(models, e, q, cfg.planner, cfg), blank_est, models.q_grasp))
     blank_plan = blank_plan._replace(status=jnp.int32(P.PlanStatus.NO_INTERCEPT),
                                      release=blank_plan.release._replace(q=models.q_grasp))
     blank_mplan = C.motion_plan(models.robot, blank_plan, models.setup, cfg.controller)
@@ -232,8 +251,8 @@ def agent_replan(agent: AgentState, q, t, models: Models, cfg: KinematicConfig) 
         start = jnp.where(lost, dual_grasp_kinematics(models.robot, q).object_position,
                           jnp.asarray(cfg.planner.pick_position, dtype))
         new = jax.lax.cond(lost,
-                           lambda: _plan_from(models, estimate, q0, cfg.carry_planner, start),
-                           lambda: _plan_from(models, estimate, q0, cfg.planner, start))
+                           lambda: _plan_from(models, estimate, q0, cfg.carry_planner, cfg, start),
+                           lambda: _plan_from(models, estimate, q0, cfg.planner, cfg, start))
         return new, C.motion_plan(models.robot, new, models.setup, cfg.controller)
 
     plan, mplan = jax.lax.cond(usable, replan, lambda _: (plan, agent.mplan), None)

@@ -29,9 +29,9 @@ from jaxtoss.motion import estimation as E
 from jaxtoss.sim import agent as AG
 from jaxtoss.sim import episodes as EP
 from jaxtoss.sim import scenario as S
-from jaxtoss.sim.agent import KinematicConfig, Models
+from jaxtoss.sim.agent import STRATEGIES, KinematicConfig, Models
 
-__all__ = ["KinematicConfig", "Models", "episode"]
+__all__ = ["STRATEGIES", "KinematicConfig", "Models", "episode"]
 
 _Record = AG.Record  # the name of earlier versions
 

@@ -124,7 +124,7 @@ def simulate(scenario: S.Scenario | None = None, *, backend: str = "kinematic",
              n_trace: int = 0, method: str | None = None, batch_size: int | None = None,
              progress: Callable[[str], None] | None = None,
              physics: PH.PhysicsConfig | None = None, threads: int = 1,
-             keys=None) -> EP.Episodes:
+             keys=None, strategy: str | None = None) -> EP.Episodes:
     """Simulate ``n_episodes`` episodes of ``scenario`` closed loop.
 
     Args:
@@ -147,6 +147,9 @@ def simulate(scenario: S.Scenario | None = None, *, backend: str = "kinematic",
       keys: (E,) the episodes' own keys instead of ``split(key, n_episodes)`` (a chunk of a
         larger run: ``jax.random.split(key, N)[a:b]``); ``key`` and ``n_episodes`` are then
         not used.
+      strategy: ``"toss"`` or ``"place"`` (the pick-and-place baseline of Sec. 7.3: the box
+        carried over the tray and released at its velocity); replaces ``config.strategy``
+        when given.
 
     Returns:
       ``Episodes`` over the ``n_episodes`` episodes (its ``trace`` None when ``n_trace`` is 0).
@@ -176,6 +179,10 @@ def simulate(scenario: S.Scenario | None = None, *, backend: str = "kinematic",
     config = K.KinematicConfig() if config is None else config
     if not isinstance(config, K.KinematicConfig):
         raise ValueError(f"config: expected a KinematicConfig, got {type(config).__name__}")
+    if strategy is not None and strategy != config.strategy:
+        if strategy not in K.STRATEGIES:
+            raise ValueError(f"strategy: expected one of {K.STRATEGIES}, got {strategy!r}")
+        config = dataclasses.replace(config, strategy=strategy)
     if config.controller.adaptation != bool(adaptation):
         config = dataclasses.replace(config, controller=dataclasses.replace(
             config.controller, adaptation=bool(adaptation)))

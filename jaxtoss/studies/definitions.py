@@ -17,8 +17,8 @@ Hydra sweep names them directly (``-m study.target_speed=0.1,0.2,0.3``):
 ``resolve(study)`` applies them and returns the ``Setting`` an episode batch runs with. What a
 study needs beyond the kinematic backend is declared in ``requires`` (``CAPABILITIES``) and
 checked against the ``simulate`` at hand (``missing_capabilities``): a study that needs the
-physics backends' place strategy or joint torques fails with a message saying so, never
-with numbers of something else.
+place strategy (``simulate(..., strategy=...)``) or joint torques (a physics backend) fails
+with a message saying so, never with numbers of something else.
 
 The YAML files of ``configs/study/`` are instances of this class (Hydra structured config:
 ``jaxtoss.config.schema(Study)``, stored as group ``study``, option ``schema`` by
@@ -44,13 +44,13 @@ __all__ = ["CAPABILITIES", "STRATEGIES", "Setting", "Study", "StudyError", "as_d
            "missing_capabilities", "missing_outputs", "resolve"]
 
 #: Strategies of Sec. 7.3: toss the box onto the tray, or place it (the paper's baseline).
-STRATEGIES = ("toss", "place")
+STRATEGIES = K.STRATEGIES
 
 #: What a study may need beyond the kinematic backend: name -> what provides it. ``strategy``
 #: is checked before the run (an argument of ``simulate``), the others after it (a field of
 #: ``Episodes`` that the backend filled: the kinematic backend leaves the physics fields None).
 CAPABILITIES = {
-    "strategy": "simulate(..., strategy=...) (the physics backends' place strategy, Sec. 7.3)",
+    "strategy": "simulate(..., strategy=...) (the place strategy of Sec. 7.3)",
     "energy": "Episodes.energy from a physics backend (joint torques: E = sum_i int |qdot_i| "
               "|tau_i| dt, Eq. 42, Sec. 7.3)",
     "rests_in_tray": "Episodes.rests_in_tray from a physics backend (contact with the tray)",
@@ -87,7 +87,8 @@ class Study:
       target_speed: belt speed (m/s, >= 0) replacing ``scenario.profile.speed``; None: keep.
       object: key of ``jaxtoss.flight.OBJECTS`` replacing ``scenario.object``; None: keep.
       adaptation: beta and alpha of Eq. 38-41 on (False: the paper's baseline, beta = 1).
-      strategy: ``"toss"`` or ``"place"`` (Sec. 7.3; place needs the physics backends).
+      strategy: ``"toss"`` or ``"place"`` (Sec. 7.3; every backend runs both, the energy of
+        the comparison needs a physics backend).
       n_episodes: episodes of this setting (>= 1).
       seed: ``jax.random.key(seed)`` gives the episodes' keys.
       radii: landing-error radii of the "within" fractions (m; the paper's 0.05, 0.10).
