@@ -51,6 +51,14 @@ def devices(out):
         arrays.update({f"{name}_{k}": np.asarray(getattr(res, k))
                        for k in ("q", "dq", "position", "velocity", "feasible", "status",
                                  "iterations")})
+    # Closed-loop episodes (kinematic plant): 5 episodes on 4 devices (padded to 8) vs 1.
+    from jaxtoss import sim
+
+    for name, devs in (("episodes_one", None), ("episodes_four", 4)):
+        ep = sim.simulate(sim.Scenario(), n_episodes=5, key=jax.random.key(1), devices=devs)
+        arrays.update({f"{name}_{k}": np.asarray(getattr(ep, k))
+                       for k in ("status", "landing_error", "release_time", "release_position",
+                                 "release_velocity", "cycle_time")})
     # shard_apply's own contract: padding, a replicated argument, an odd batch.
     fn = _scaled_sum
     a = np.arange(10.0, dtype=np.float32).reshape(5, 2)

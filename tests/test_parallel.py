@@ -46,7 +46,7 @@ def _run(*args, env=None, timeout=300):
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
-def _wait(proc, timeout=300):
+def _wait(proc, timeout=1200):
     out, _ = proc.communicate(timeout=timeout)
     assert proc.returncode == 0, out
 
@@ -87,6 +87,19 @@ def test_sharded_release_states_equal_one_device(sharded):
                                    rtol=1e-4, atol=1e-4, err_msg=k)
     assert sharded["release_one_feasible"].sum() >= 2
     assert not sharded["release_one_feasible"][4]
+
+
+def test_sharded_episodes_equal_one_device(sharded):
+    """Five closed-loop episodes (estimator, 10 Hz re-plans, controller) on 4 devices and on
+    one: the same statuses and release ticks, the same landings to float32 rounding."""
+    for k in ("status", "release_time"):
+        np.testing.assert_array_equal(sharded[f"episodes_four_{k}"],
+                                      sharded[f"episodes_one_{k}"], err_msg=k)
+    for k in ("landing_error", "release_position", "release_velocity", "cycle_time"):
+        np.testing.assert_allclose(sharded[f"episodes_four_{k}"], sharded[f"episodes_one_{k}"],
+                                   rtol=1e-4, atol=1e-4, err_msg=k)
+    assert sharded["episodes_one_status"].shape == (5,)
+    assert np.all(sharded["episodes_one_status"] == 0)
 
 
 def test_shard_apply_pads_and_replicates(sharded):

@@ -260,6 +260,9 @@ def test_reversing_belt_throws_nothing(reverse):
     ({"config": {"replan_period": 20}}, "config"),
     ({"method": "pmap"}, "method"),
     ({"batch_size": 0}, "batch_size"),
+    ({"strategy": "throw"}, "strategy"),
+    ({"backend": "mujoco", "devices": 1}, "devices"),
+    ({"devices": 0}, "devices"),
 ], ids=lambda x: repr(x) if isinstance(x, dict) else x)
 def test_simulate_rejects_bad_input(models, kwargs, name):
     with pytest.raises(ValueError, match=f"^{name}:"):

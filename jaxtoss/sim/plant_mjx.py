@@ -22,6 +22,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from jaxtoss import parallel
 from jaxtoss._precision import highest_precision
 from jaxtoss.motion import controller as C
 from jaxtoss.sim import agent as AG
@@ -224,9 +225,20 @@ def _draw(keys, perturb, h, dtype):
     return jax.vmap(lambda k: PH.sample_perturbation(perturb, k, h, dtype))(keys)
 
 
-def run_batch(plant: MjxPlant, models: AG.Models, keys, method: str = "map", faults=None):
+@functools.lru_cache(maxsize=16)
+def _episodes_fn(plant_static, method):
+    """``fn(mx, d0, models, keys, faults, perts)`` of one plant and method (one function
+    object each: ``parallel.shard_apply`` caches its program per function)."""
+    def fn(mx, d0, models, keys, faults, perts):
+        return _run(plant_static, mx, d0, models, keys, faults, perts, method)
+
+    return fn
+
+
+def run_batch(plant: MjxPlant, models: AG.Models, keys, method: str = "map", faults=None,
+              devices=None):
     """``Episodes`` of the episodes of ``keys`` (E,) (one compiled program per plant, method
-    and batch size).
+    and batch size), split over ``devices`` (``jaxtoss.parallel.shard_apply``) when given.
 
     ``faults``: (E,) int, a test hook for the divergence path: at that control tick the
     episode's box velocity is set to NaN (-1, the default: never).
@@ -237,4 +249,7 @@ def run_batch(plant: MjxPlant, models: AG.Models, keys, method: str = "map", fau
     if faults.shape != (n,):
         raise ValueError(f"faults: expected shape ({n},), got {faults.shape}")
     perts = _draw(keys, plant.cfg.perturb, plant.h, models.q_grasp.dtype)
-    return _run(static, plant.mx, plant.d0, models, keys, faults, perts, method)
+    if devices is None:
+        return _run(static, plant.mx, plant.d0, models, keys, faults, perts, method)
+    return parallel.shard_apply(_episodes_fn(static, method), (keys, faults, perts),
+                                (plant.mx, plant.d0, models), devices=devices)

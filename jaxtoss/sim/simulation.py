@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxtoss import parallel
 from jaxtoss.flight import projectile
 from jaxtoss.learning.throwing_map import ThrowingMap
 from jaxtoss.motion import controller as C
@@ -72,6 +73,16 @@ def prepare_models(scenario: S.Scenario, config: K.KinematicConfig = K.Kinematic
     q_grasp = jnp.asarray(release.default_start(r, obj.size), dtype)
     return K.Models(jax.tree.map(jnp.asarray, r), t.astype(dtype), w.astype(dtype), setup,
                     q_grasp, size, jnp.asarray(obj.eta, dtype), jnp.eye(3, dtype=dtype))
+
+
+@functools.lru_cache(maxsize=16)
+def _episodes_fn(scenario, cfg, method):
+    """``fn(models, keys) -> Episodes`` of one configuration (one function object per
+    configuration: ``parallel.shard_apply`` caches its program per function)."""
+    def fn(models, keys):
+        return _run(scenario, models, keys, cfg, method, False)[0]
+
+    return fn
 
 
 @functools.partial(jax.jit, static_argnames=("scenario", "cfg", "method", "trace"))
@@ -124,7 +135,7 @@ def simulate(scenario: S.Scenario | None = None, *, backend: str = "kinematic",
              n_trace: int = 0, method: str | None = None, batch_size: int | None = None,
              progress: Callable[[str], None] | None = None,
              physics: PH.PhysicsConfig | None = None, threads: int = 1,
-             keys=None, strategy: str | None = None) -> EP.Episodes:
+             keys=None, strategy: str | None = None, devices=None) -> EP.Episodes:
     """Simulate ``n_episodes`` episodes of ``scenario`` closed loop.
 
     Args:
@@ -150,6 +161,10 @@ def simulate(scenario: S.Scenario | None = None, *, backend: str = "kinematic",
       strategy: ``"toss"`` or ``"place"`` (the pick-and-place baseline of Sec. 7.3: the box
         carried over the tray and released at its velocity); replaces ``config.strategy``
         when given.
+      devices: the episodes of a batch split over these devices (``jaxtoss.parallel``: None
+        the default device, an int the first that many local devices, or a list; the
+        kinematic and MJX backends; the results equal one device's). MuJoCo C runs on the
+        host: use ``threads``.
 
     Returns:
       ``Episodes`` over the ``n_episodes`` episodes (its ``trace`` None when ``n_trace`` is 0).
@@ -192,6 +207,10 @@ def simulate(scenario: S.Scenario | None = None, *, backend: str = "kinematic",
     key = jax.random.key(0) if key is None else key
     models = prepare_models(scenario, config) if models is None else models
     keys = jax.random.split(key, int(n_episodes)) if keys is None else keys
+    if devices is not None:
+        if backend == "mujoco":
+            raise ValueError("devices: the MuJoCo C backend runs on the host; use threads=")
+        parallel.device_list(devices)  # ValueError naming devices
     if backend != "kinematic":
         if n_trace:
             raise ValueError("n_trace: traces are the kinematic backend's; expected 0 for "
@@ -204,20 +223,11 @@ def simulate(scenario: S.Scenario | None = None, *, backend: str = "kinematic",
                 or threads < 1:
             raise ValueError(f"threads: expected an int >= 1, got {threads!r}")
         return _simulate_physics(scenario, backend, models, keys, physics, method, batch_size,
-                                 progress, int(threads))
-    parts, t0 = [], _time.perf_counter()
-    for start in range(0, int(n_episodes), batch_size):
-        chunk = keys[start:start + batch_size]
-        n = chunk.shape[0]
-        if n < batch_size and start > 0:  # pad the last batch: one compiled size
-            chunk = jnp.concatenate([chunk, jnp.broadcast_to(chunk[-1:], (batch_size - n,))])
-        ep, _ = _run(scenario, models, chunk, config, method, False)
-        parts.append(jax.tree.map(lambda a, n=n: np.asarray(a)[:n], ep))
-        if progress is not None:
-            done = start + n
-            rate = done / max(_time.perf_counter() - t0, 1e-9) * 60
-            progress(f"{done}/{n_episodes} episodes, {rate:.0f} per minute")
-    out = EP.concatenate_episodes(parts) if len(parts) > 1 else parts[0]
+                                 progress, int(threads), devices)
+    fn = _episodes_fn(scenario, config, method)
+    out = _in_batches(lambda chunk: parallel.shard_apply(fn, (chunk,), (models,),
+                                                         devices=devices),
+                      keys, batch_size, progress)
     if n_trace:
         _, tr = _run(scenario, models, keys[:n_trace], config, method, True)
         pos, vel = _object_motion(tr, out, models, n_trace, scenario.control_dt)
@@ -245,7 +255,7 @@ class _SetupQ:
 
 
 def _simulate_physics(scenario, backend, models, keys, physics, method, batch_size, progress,
-                      threads):
+                      threads, devices):
     from jaxtoss.sim import plant_mjx, plant_mujoco
 
     box = tuple(float(v) for v in np.asarray(models.setup.box_position))
@@ -261,17 +271,26 @@ def _simulate_physics(scenario, backend, models, keys, physics, method, batch_si
 
         out = plant_mujoco.run_episodes(plant, models, keys, threads=threads, progress=report)
         return jax.tree.map(jnp.asarray, out)
-    parts = []
+    out = _in_batches(lambda chunk: plant_mjx.run_batch(plant, models, chunk, method,
+                                                        devices=devices),
+                      keys, batch_size, progress)
+    return jax.tree.map(jnp.asarray, out)
+
+
+def _in_batches(run, keys, batch_size, progress):
+    """``run(keys)`` over the keys in batches of ``batch_size`` (the last one padded: one
+    compiled size), concatenated; ``progress`` gets a line after each batch."""
+    n_episodes = keys.shape[0]
+    parts, t0 = [], _time.perf_counter()
     for start in range(0, n_episodes, batch_size):
         chunk = keys[start:start + batch_size]
         n = chunk.shape[0]
         if n < batch_size and start > 0:
             chunk = jnp.concatenate([chunk, jnp.broadcast_to(chunk[-1:], (batch_size - n,))])
-        ep = plant_mjx.run_batch(plant, models, chunk, method)
+        ep = run(chunk)
         parts.append(jax.tree.map(lambda a, n=n: np.asarray(a)[:n], ep))
         if progress is not None:
             done = start + n
             rate = done / max(_time.perf_counter() - t0, 1e-9) * 60
             progress(f"{done}/{n_episodes} episodes, {rate:.1f} per minute")
-    out = EP.concatenate_episodes(parts) if len(parts) > 1 else parts[0]
-    return jax.tree.map(jnp.asarray, out)
+    return EP.concatenate_episodes(parts) if len(parts) > 1 else parts[0]
