@@ -279,13 +279,23 @@ def test_non_finite_joint_state_is_invalid(cell):
 
 
 def test_joint_state_beyond_the_limits_is_invalid(cell):
+    tol = C.ControllerConfig().limit_tol
     for joint, side in ((3, "q_max"), (9, "q_min")):
         q = np.asarray(cell.setup.q_standby).copy()
-        q[joint] = getattr(cell, side)[joint] + (0.01 if side == "q_max" else -0.01)
+        sign = 1.0 if side == "q_max" else -1.0
+        q[joint] = getattr(cell, side)[joint] + sign * (tol + 0.01)
         state, cmd = _tick(cell, _standby(cell), q, _estimate(_target_due_in(cell, 1.0)))
         assert int(cmd.status) == Status.INVALID_STATE
         _assert_zero_command(cmd)
         _assert_no_nan(cmd, "Command")
+        # An overshoot within the tolerance is no fault: the command brings the joint back.
+        q[joint] = getattr(cell, side)[joint] + sign * 0.5 * tol
+        moving, _ = _tick(cell, _standby(cell), cell.setup.q_standby,
+                          _estimate(_target_due_in(cell, _robot_time(cell))))
+        state, cmd = _tick(cell, moving, q,
+                           _estimate(_target_due_in(cell, _robot_time(cell))), time=DT)
+        assert int(cmd.status) != Status.INVALID_STATE
+        assert -sign * float(cmd.dq[joint]) > 0
 
 
 def test_invalid_joint_state_while_moving_gives_zero_command(cell):

@@ -324,6 +324,37 @@ def test_results_page_quotes_the_paper_and_keeps_the_newest_run(tmp_path):
     assert "not run yet" in text  # the experiments without runs say so
 
 
+def test_toss_against_place_compares_cycle_time_and_energy_per_speed(tmp_path):
+    def summary(cycle, energy):
+        ep = fake.simulate(sim.Scenario(), n_episodes=3, key=jax.random.key(0))
+        ep = ep._replace(cycle_time=np.asarray(cycle, float), energy=np.asarray(energy, float),
+                         rests_in_tray=np.ones(3, bool), impact_speed=np.ones(3),
+                         landing_gap=np.zeros((3, 3)), sim_time=np.ones(3))
+        return json.loads(json.dumps(sim.summarize(ep), default=float))
+
+    runs = {("toss", 0.3): ([4.0, 4.2, 4.4], [300, 320, 340]),
+            ("place", 0.3): ([5.0, 5.0, 5.0], [400, 400, 400]),
+            ("toss", 0.2): ([4.0, 4.0, np.inf], [300, 300, np.inf])}  # one not back: left out
+    for (strategy, speed), (cycle, energy) in runs.items():
+        d = tmp_path / f"{strategy}{speed}"
+        d.mkdir()
+        rec = {"state": "finished", "outcome": "ran", "study": "toss_vs_place",
+               "paper": ["R12"], "backend": "mujoco", "n_episodes": 3, "date": "2026-12-20",
+               "fingerprint": d.name, "summary": summary(cycle, energy),
+               "setting": {"target_speed": speed, "strategy": strategy}}
+        (d / runner.SUMMARY_FILE).write_text(json.dumps(rec))
+    rows = collect.gather([tmp_path])
+    toss2 = next(r for r in rows if r["strategy"] == "toss" and r["target_speed"] == 0.2)
+    assert toss2["cycle_time_s"] == pytest.approx(4.0) and toss2["energy_j"] == 300
+    pairs = collect.strategy_comparison(rows)
+    assert [p["speed"] for p in pairs] == [0.3]  # 0.2 has no place run
+    assert pairs[0]["cycle"] == pytest.approx(4.2 / 5.0 - 1)
+    assert pairs[0]["energy"] == pytest.approx(320 / 400 - 1)
+    text = collect.results_page(rows, {})
+    assert "| 0.30 | 4.20 [3.70, 4.70] | 5.00 [5.00, 5.00] | -16.0% |" in text
+    assert "energy -20.0%" in text and "100% / 100%" in text
+
+
 # --------------------------------------------------------------------------------------------
 # The real kinematic backend through the app.
 

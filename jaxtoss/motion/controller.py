@@ -145,6 +145,9 @@ class ControllerConfig:
       arrive_joint_tol: joints within this of the stroke's first configuration (rad).
       stroke_gain: feedback gain on the stroke's joint reference (1/s).
       done_tol: pads within this of standby end the episode's motion (m).
+      limit_tol: a measured joint beyond its position limit by more than this is an invalid
+        state (zero command); closer, the IK's bounds send it back inside (rad: a tracking
+        overshoot of the limit is not a fault).
       adaptation: apply beta and alpha (False: beta = 1, alpha = 1, the paper's baseline).
       ik: ``IKConfig``.
       ds: ``DSConfig``.
@@ -167,6 +170,7 @@ class ControllerConfig:
     arrive_joint_tol: float = 0.05
     stroke_gain: float = 20.0
     done_tol: float = 0.01
+    limit_tol: float = 0.02
     adaptation: bool = True
     ik: IKConfig = IKConfig()
     ds: D.DSConfig = D.DSConfig()
@@ -174,7 +178,7 @@ class ControllerConfig:
 
     def __post_init__(self):
         for name in ("dt", "give_up_time", "transport_gain", "transport_speed", "arrive_tol",
-                     "arrive_joint_tol", "stroke_gain", "done_tol"):
+                     "arrive_joint_tol", "stroke_gain", "done_tol", "limit_tol"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ControllerConfig.{name}: must be > 0, "
                                  f"got {getattr(self, name)!r}")
@@ -380,10 +384,10 @@ def _reach_time(pads, setup: ControllerSetup, cfg: ControllerConfig):
     return (distance + cfg.ds.approach_distance) / cfg.ds.contact_speed
 
 
-def _limits_ok(robot, q):
+def _limits_ok(robot, q, tol):
     q_min = jnp.concatenate([jnp.asarray(a.q_min, q.dtype) for a in robot.arms])
     q_max = jnp.concatenate([jnp.asarray(a.q_max, q.dtype) for a in robot.arms])
-    return jnp.all(q >= q_min - 1e-3) & jnp.all(q <= q_max + 1e-3)
+    return jnp.all(q >= q_min - tol) & jnp.all(q <= q_max + tol)
 
 
 @highest_precision
@@ -413,7 +417,7 @@ def controller_step(state: ControllerState, q, dq, estimate: TargetEstimate, pla
     dtype = q.dtype
     P = Phase
     inf = jnp.asarray(jnp.inf, dtype)
-    valid_q = jnp.all(jnp.isfinite(q)) & _limits_ok(robot, q)
+    valid_q = jnp.all(jnp.isfinite(q)) & _limits_ok(robot, q, cfg.limit_tol)
     q_safe = jnp.where(valid_q, q, setup.q_standby)
     # One forward-kinematics pass per tick (the pads' poses and Jacobians): the box as held
     # follows from it (the pads' midpoint, oriented from the left pad: ``object_pose_from_

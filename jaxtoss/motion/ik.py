@@ -88,8 +88,9 @@ class IKResult(NamedTuple):
     """One tick of differential IK.
 
     Attributes:
-      dq: (14,) joint velocity command (where the QP failed: the previous command clipped to
-        this tick's bounds, and its rigid part when grasped: a slow-down, never a jump).
+      dq: (14,) joint velocity command, within this tick's bounds (``joint_bounds``; where
+        the QP failed: the previous command clipped to them, and its rigid part when
+        grasped: a slow-down, never a jump).
       ok: () bool, the QP converged.
       grasp_error: (6,) the pads' pose error against the grasp at ``q`` (zeros when free).
     """
@@ -207,4 +208,8 @@ def ik_step(robot: DualArm, tools: ToolKinematics, q, dq_prev, twist, q_ref, gra
         return _interior_or_qp(p_red, c_red, lambda y: x_p + null @ y, lo, hi, ipm)
 
     dq, ok = jax.lax.cond(grasped, held, free, None)
+    # Within this tick's bounds always: the interior point meets them only to its tolerance,
+    # and the grasped fallback's projection can leave them (a joint then overshot its
+    # position limit, 2 mrad seen in a place episode).
+    dq = jnp.clip(dq, lo, hi)
     return IKResult(dq, ok, jnp.where(grasped, e, 0.0))

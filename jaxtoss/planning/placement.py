@@ -83,12 +83,16 @@ class PlaceConfig:
         0.02 m rims, so the tray passes under the held box.
       ik_iterations: Gauss-Newton iterations of the grasp IK (static).
       ik_tol: largest pad pose error of the IK that counts as reached (m or rad).
+      warm_start: start the grasp IK from ``q0`` (the previous plan's configuration); False
+        starts it from the IK's default guess (elbows bent in front), the same placing
+        configuration for the same pose whatever came before.
     """
 
     point: tuple[float, float] = (0.75, 0.0)
     clearance: float = 0.025
     ik_iterations: int = 40
     ik_tol: float = 1e-4
+    warm_start: bool = False
 
     def __post_init__(self):
         if len(self.point) != 2 or not all(np.isfinite(self.point)):
@@ -113,7 +117,8 @@ def _placing_state(robot, landing, v, eta, q0, box_size, r_des, clearance, place
     land = projectile.landing(x_r, v_h, eta, landing[2], early_exit=True)
     x_r = x_r + jnp.where(land.reached, (landing - land.position).at[2].set(0.0), 0.0)
     land = projectile.landing(x_r, v_h, eta, landing[2], early_exit=True)
-    q, residual = grasp_configuration(robot, x_r, r_des, box_size, q_guess=q0,
+    q, residual = grasp_configuration(robot, x_r, r_des, box_size,
+                                      q_guess=q0 if place.warm_start else None,
                                       iterations=place.ik_iterations)
     gk = dual_grasp_kinematics(robot, q)
     a = jnp.concatenate([gk.jac_o, relative_jacobian(gk.tools, box_size[1])])  # (12, 14)

@@ -392,6 +392,7 @@ def summarize(episodes: Episodes, *, radii: Sequence[float] = (0.05, 0.10),
       ``landing_error_x``, ``landing_error_y`` (the same of the signed components, across
       and along the belt); ``within`` (radius -> ``count``, ``fraction``, ``ci`` (Wilson),
       an error norm ``<=`` the radius); ``in_tray`` (the same of ``episodes.in_tray``);
+      ``cycle_time`` (distribution over the episodes that went back to standby);
       ``release`` (None when no episode has both an actual and a planned release position,
       else ``n`` and the distributions of ``position_error`` (m), ``speed_error_percent``
       and ``direction_error_deg``, all as absolute values, each over the episodes where it
@@ -427,6 +428,7 @@ def summarize(episodes: Episodes, *, radii: Sequence[float] = (0.05, 0.10),
     norm = np.linalg.norm(np.where(landed[:, None], err, 0.0), axis=-1)
     norm = np.where(landed, norm, np.inf)
 
+    cycle = np.asarray(episodes.cycle_time, dtype=float).ravel()
     acc = release_accuracy(episodes)
     released = np.isfinite(acc.position_error)
     velocity = np.isfinite(acc.speed_error_percent)
@@ -463,6 +465,7 @@ def summarize(episodes: Episodes, *, radii: Sequence[float] = (0.05, 0.10),
         "landing_error_y": _distribution(err[landed, 1], confidence),
         "within": {float(r): _fraction(int(np.sum(norm <= r)), n, confidence) for r in radii},
         "in_tray": _fraction(int(tray.sum()), n, confidence),
+        "cycle_time": _distribution(cycle[np.isfinite(cycle)], confidence),
         "release": release,
         "confidence": confidence,
     }

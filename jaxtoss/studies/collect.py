@@ -44,6 +44,8 @@ COLUMNS = ("study", "section", "figures", "paper", "state", "outcome", "belt", "
            "landed", "mean_error_m", "mean_error_lo", "mean_error_hi", "within_0.05",
            "within_0.05_lo", "within_0.05_hi", "within_0.10", "within_0.10_lo",
            "within_0.10_hi", "in_tray", "in_tray_lo", "in_tray_hi", "release_position_p90_m",
+           "cycle_time_s", "cycle_time_lo", "cycle_time_hi", "energy_j", "energy_lo",
+           "energy_hi", "rests_in_tray",
            "statuses", "backend", "device", "host", "jax_version", "git", "date", "seconds",
            "error", "path")
 
@@ -90,6 +92,15 @@ def _row(record: dict, path: pathlib.Path) -> dict:
     rel = s.get("release")
     if rel and rel["position_error"]["n"]:
         row["release_position_p90_m"] = rel["position_error"]["p90"]
+    for key, col in (("cycle_time", "cycle_time"), ("energy", "energy")):
+        d = s.get(key)
+        if d and d.get("n"):
+            name = "cycle_time_s" if key == "cycle_time" else "energy_j"
+            row[name] = _num(d.get("mean"))
+            if d.get("mean_ci"):
+                row[f"{col}_lo"], row[f"{col}_hi"] = (_num(v) for v in d["mean_ci"])
+    if s.get("rests_in_tray"):
+        row["rests_in_tray"] = s["rests_in_tray"]["fraction"]
     row["statuses"] = ", ".join(f"{k} {v}" for k, v in s["status_counts"].items() if v)
     return row
 
@@ -196,6 +207,73 @@ def _table_line(row, vary) -> str:
             f"{'-' if p90 is None else f'{1000 * p90:.1f}'} | {row.get('statuses') or '-'} | "
             f"{row.get('backend')} | {row.get('device')}, {row.get('host')} | "
             f"{(row.get('date') or '')[:10]} | {_seconds(row.get('seconds'))} |")
+
+
+def _mean_ci(row, col, digits=2) -> str:
+    name = {"cycle_time": "cycle_time_s", "energy": "energy_j"}[col]
+    m, lo, hi = row.get(name), row.get(f"{col}_lo"), row.get(f"{col}_hi")
+    if m is None:
+        return "-"
+    if not (_finite(lo) and _finite(hi)):
+        return f"{m:.{digits}f}"
+    return f"{m:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
+def strategy_comparison(rows: Sequence[dict]) -> list[dict]:
+    """Toss against place per belt speed (the finished rows of both strategies at that
+    speed): ``speed``, the rows, and the toss's relative difference in mean cycle time and
+    energy (``(toss - place) / place``; None where either lacks it)."""
+    done = [r for r in rows if r.get("state") == "finished"]
+    out = []
+    for speed in sorted({r.get("target_speed") for r in done if r.get("target_speed")
+                         is not None}):
+        pair = {r.get("strategy"): r for r in done if r.get("target_speed") == speed}
+        if "toss" not in pair or "place" not in pair:
+            continue
+        t, p = pair["toss"], pair["place"]
+        rel = {}
+        for col in ("cycle_time_s", "energy_j"):
+            a, b = t.get(col), p.get(col)
+            rel[col] = (a - b) / b if a is not None and b not in (None, 0) else None
+        out.append({"speed": speed, "toss": t, "place": p, "cycle": rel["cycle_time_s"],
+                    "energy": rel["energy_j"]})
+    return out
+
+
+def _strategy_lines(rows) -> list[str]:
+    pairs = strategy_comparison(rows)
+    if not pairs:
+        return []
+    lines = ["Cycle time (standby to standby) and energy (Eq. 42) per strategy, means with "
+             "95% t intervals:", "",
+             "| speed (m/s) | toss cycle (s) | place cycle (s) | toss vs place | toss energy "
+             "(J) | place energy (J) | toss vs place | at rest in tray (toss / place) |",
+             "|---:|---:|---:|---:|---:|---:|---:|---|"]
+
+    def rel(x):
+        return "-" if x is None else f"{100 * x:+.1f}%"
+
+    def rest(r):
+        x = r.get("rests_in_tray")
+        return "-" if x is None else f"{100 * x:.0f}%"
+
+    for p in pairs:
+        lines.append(f"| {p['speed']:.2f} | {_mean_ci(p['toss'], 'cycle_time')} | "
+                     f"{_mean_ci(p['place'], 'cycle_time')} | {rel(p['cycle'])} | "
+                     f"{_mean_ci(p['toss'], 'energy', digits=0)} | "
+                     f"{_mean_ci(p['place'], 'energy', digits=0)} | {rel(p['energy'])} | "
+                     f"{rest(p['toss'])} / {rest(p['place'])} |")
+    cyc = [p["cycle"] for p in pairs if p["cycle"] is not None]
+    en = [p["energy"] for p in pairs if p["energy"] is not None]
+    lines.append("")
+    if cyc or en:
+        lines.append("Over the speeds (mean of the per-speed differences): toss against place "
+                     + ", ".join(x for x in (
+                         f"cycle time {100 * sum(cyc) / len(cyc):+.1f}%" if cyc else "",
+                         f"energy {100 * sum(en) / len(en):+.1f}%" if en else "") if x)
+                     + " (negative: the toss is shorter or cheaper).")
+        lines.append("")
+    return lines
 
 
 def _seconds(x) -> str:
@@ -358,6 +436,8 @@ def results_page(rows: Sequence[dict], paper: dict[str, dict], *, figures: dict 
             ran = [r for r in mine if r.get("in_tray") is not None]
             if vary not in ("factor_value", "adaptation") and len(ran) > 1:
                 lines += [_pooled_line(mine), ""]
+            if vary == "strategy":
+                lines += _strategy_lines(mine)
             if _provenance(mine):
                 lines += [f"Runs: {_provenance(mine)}.", ""]
         else:
