@@ -184,6 +184,28 @@ def test_toss_vs_place_fails_until_the_physics_backend_gives_it(tmp_path):
     assert definitions.missing_capabilities(toss, fake.simulate) == {}
 
 
+def test_physics_factors_reach_the_physics_backend_and_the_kinematic_one_refuses(tmp_path):
+    study = composed("+study=sensitivity", "study.factor=physics.perturb.eta", "study.level=2",
+                     "study.n_episodes=2")
+    setting = definitions.resolve(study)
+    assert setting.physics.perturb.eta == pytest.approx(0.2)
+    assert setting.labels["factor_value"] == pytest.approx(0.2)
+    seen = {}
+
+    def simulate(scenario, *, physics=None, strategy="toss", **kwargs):
+        seen["physics"] = physics
+        return fake.simulate(scenario, **kwargs)
+
+    rec = runner.run_study(study, tmp_path / "mujoco", backend="mujoco", simulate=simulate)
+    assert rec["state"] == "finished" and seen["physics"].perturb.eta == pytest.approx(0.2)
+    with pytest.raises(StudyError, match="physics backend"):
+        runner.run_study(study, tmp_path / "kinematic", simulate=simulate)
+    assert not (tmp_path / "kinematic" / runner.EPISODES_FILE).exists()
+    # The default physics run on the kinematic backend (nothing to refuse).
+    plain = composed("+study=sensitivity", "study.n_episodes=2")
+    assert runner.run_study(plain, tmp_path / "plain", simulate=simulate)["state"] == "finished"
+
+
 def test_an_object_the_shipped_models_do_not_cover_is_reported(tmp_path):
     rec = runner.run_study(composed("+study=objects", "study.object=bottles_pack"), tmp_path,
                            simulate=fake.simulate)

@@ -3,6 +3,10 @@
 #   python experiments/study.py -m +study=sensitivity \
 #     study.factor=scenario.measurement_noise,scenario.measurement_rate,kinematic.estimator.noise_std \
 #     study.level=0,1,2,3
+# and on a physics backend (eta mismatch, mass, release timing):
+#   python experiments/study.py -m +study=sensitivity backend=mujoco \
+#     study.factor=physics.perturb.eta,physics.perturb.mass,physics.perturb.release_jitter \
+#     study.level=0,1,2,3
 defaults:
   - schema
   - _self_
@@ -12,12 +16,13 @@ factors:
   scenario.measurement_noise: [0.0, 0.001, 0.005, 0.02]      # m, the motion capture's noise
   scenario.measurement_rate: [30.0, 60.0, 120.0, 240.0]      # Hz (the estimator assumes 120)
   kinematic.estimator.noise_std: [0.0001, 0.001, 0.01, 0.05] # m, what the estimator assumes
+  # Physics backends only (backend=mujoco or mjx; the kinematic backend refuses them):
+  physics.perturb.eta: [0.0, 0.1, 0.2, 0.3]                  # half-range of the eta mismatch
+  physics.perturb.mass: [0.0, 0.05, 0.1, 0.2]                # half-range of the mass factor
+  physics.perturb.release_jitter: [0.0, 0.0025, 0.005, 0.01] # s, half-range of the release
 factor: scenario.measurement_noise
 level: 1
 awaiting:
-  eta_mismatch: the kinematic backend flies the box with the planner's own eta (Models.eta)
-  mass: the kinematic backend carries the box rigidly (mass acts only through eta, and the shipped workspace is trained for one eta)
-  release_jitter: needs the physics backends' release (the kinematic release is exact)
-  drag_law: the kinematic backend flies the box by the planner's exact drag model (Eq. 8)
+  drag_law: a factor's levels are numbers; the drag law is a name (run it as a sweep of study.physics.drag=paper,mujoco with backend=mujoco)
   map_refine: needs a throwing map shipped without refine (only the refined map is shipped)
   qp_backend: the episode runs inside jit, where only the jax QP runs (clarabel is a host call)

@@ -38,6 +38,7 @@ from typing import Any, NamedTuple
 
 from jaxtoss.flight.objects import OBJECTS
 from jaxtoss.sim import kinematic as K
+from jaxtoss.sim import physics as PH
 from jaxtoss.sim import scenario as S
 
 __all__ = ["CAPABILITIES", "STRATEGIES", "Setting", "Study", "StudyError", "as_dict",
@@ -84,6 +85,9 @@ class Study:
       paper: rows of ``reference/paper-results.md`` it is compared with (``("R9",)``).
       scenario: the world of the episodes (``Scenario``).
       kinematic: the robot's settings (``KinematicConfig``: controller, planners, estimator).
+      physics: the physics backends' settings (``PhysicsConfig``: tracking, drag law,
+        perturbations; its ``agent`` is ``kinematic``); a study whose physics differ from
+        the defaults fails on the kinematic backend, which has none.
       target_speed: belt speed (m/s, >= 0) replacing ``scenario.profile.speed``; None: keep.
       object: key of ``jaxtoss.flight.OBJECTS`` replacing ``scenario.object``; None: keep.
       adaptation: beta and alpha of Eq. 38-41 on (False: the paper's baseline, beta = 1).
@@ -108,6 +112,7 @@ class Study:
     paper: tuple[str, ...] = ()
     scenario: S.Scenario = S.Scenario()
     kinematic: K.KinematicConfig = K.KinematicConfig()
+    physics: PH.PhysicsConfig = PH.PhysicsConfig()
     target_speed: float | None = None
     object: str | None = None
     adaptation: bool = True
@@ -131,6 +136,9 @@ class Study:
         if not isinstance(self.kinematic, K.KinematicConfig):
             raise ValueError(f"kinematic: expected a KinematicConfig, got "
                              f"{type(self.kinematic).__name__}")
+        if not isinstance(self.physics, PH.PhysicsConfig):
+            raise ValueError(f"physics: expected a PhysicsConfig, got "
+                             f"{type(self.physics).__name__}")
         if self.target_speed is not None:
             v = self.target_speed
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) \
@@ -175,6 +183,7 @@ class Setting(NamedTuple):
       kinematic: the ``KinematicConfig`` (the factor applied).
       adaptation: Eq. 38-41 on.
       strategy: ``"toss"`` or ``"place"``.
+      physics: the ``PhysicsConfig`` (the factor applied; the physics backends').
       labels: the setting's own values for tables: belt kind, speed, object, adaptation,
         strategy, factor and its value (JSON-friendly).
     """
@@ -184,6 +193,7 @@ class Setting(NamedTuple):
     adaptation: bool
     strategy: str
     labels: dict
+    physics: PH.PhysicsConfig = PH.PhysicsConfig()
 
 
 def _replace_path(obj, path: str, value, where: str):
@@ -234,7 +244,7 @@ def resolve(study: Study) -> Setting:
         "factor": study.factor,
         "factor_value": factor_value,
     }
-    return Setting(scenario, s.kinematic, bool(s.adaptation), s.strategy, labels)
+    return Setting(scenario, s.kinematic, bool(s.adaptation), s.strategy, labels, s.physics)
 
 
 def _object_key(scenario: S.Scenario) -> str:

@@ -26,6 +26,7 @@ error: ``outcome: not_covered`` with the reason and no episodes.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import datetime
 import hashlib
 import json
@@ -43,6 +44,7 @@ import numpy as np
 from jaxtoss.learning.throwing_map import ThrowingMap
 from jaxtoss.planning.workspace import TossableWorkspace
 from jaxtoss.sim import episodes as EP
+from jaxtoss.sim import physics as PH
 from jaxtoss.sim import simulation
 from jaxtoss.studies import definitions as D
 
@@ -247,6 +249,14 @@ def run_study(study: D.Study, out_dir, *, backend: str = "kinematic", method: st
         kwargs = {}
         if "strategy" in _parameters(simulate):
             kwargs["strategy"] = setting.strategy
+        default_physics = dataclasses.replace(setting.physics, agent=PH.PhysicsConfig().agent)
+        if backend == "kinematic":
+            if default_physics != PH.PhysicsConfig():
+                raise D.StudyError(f"study {study.name!r}: its physics settings (factor "
+                                   f"{study.factor!r}) need a physics backend (backend=mujoco "
+                                   "or mjx); the kinematic backend has none")
+        elif "physics" in _parameters(simulate):
+            kwargs["physics"] = setting.physics
         say(f"{study.name}: {study.n_episodes} episodes on {backend} "
             f"({record['device']}), {setting.labels}")
         t0 = time.perf_counter()
