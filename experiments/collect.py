@@ -45,15 +45,25 @@ def main(argv=None) -> int:
     ap.add_argument("--page", default=str(ROOT / "docs" / "results.md"))
     ap.add_argument("--table", default=str(ROOT / "docs" / "results.csv"))
     ap.add_argument("--figures", default=str(ROOT / "docs" / "figures"))
-    ap.add_argument("--paper", default=str(PAPER), help="reference/paper-results.md")
+    ap.add_argument("--paper", default=None,
+                    help=f"reference/paper-results.md (default {PAPER}; the page is written "
+                    "without the paper's figures when that default is absent)")
     args = ap.parse_args(argv)
     missing = [p for p in args.runs if not pathlib.Path(p).exists()]
     if missing:
         print(f"collect.py: runs: no such folder(s) {missing}", file=sys.stderr)
         return 2
-    if not pathlib.Path(args.paper).is_file():
+    paper = {}
+    if args.paper is not None and not pathlib.Path(args.paper).is_file():
         print(f"collect.py: paper: no file {args.paper}", file=sys.stderr)
         return 2
+    if args.paper is None:
+        args.paper = str(PAPER)
+        if not PAPER.is_file():
+            print(f"collect.py: no {PAPER}: the page quotes none of the paper's figures",
+                  file=sys.stderr)
+    if pathlib.Path(args.paper).is_file():
+        paper = collect.paper_results(args.paper)
     rows = collect.gather(args.runs)
     if not rows:
         print(f"collect.py: no summary.json below {args.runs}", file=sys.stderr)
@@ -73,7 +83,7 @@ def main(argv=None) -> int:
     except ValueError:
         fig_prefix = f"{fig_prefix}/"
     text = collect.results_page(
-        rows, collect.paper_results(args.paper), figures=figures, awaiting=awaiting,
+        rows, paper, figures=figures, awaiting=awaiting,
         paper_refs=refs, paper_source=source, figure_prefix=fig_prefix,
         command="python experiments/collect.py")
     page.parent.mkdir(parents=True, exist_ok=True)
