@@ -13,10 +13,11 @@ unchanged (``KinematicConfig.strategy = "place"``):
    standing still is placed on where it is.
 2. **The placing state**: the box level (``r_des``), its bottom ``clearance`` above the tray
    surface (above the tray's 0.02 m rims, so the tray passes under it), moving with the tray's
-   velocity ``v``: the joints from the grasp IK (``grasp_configuration``, warm-started from
-   ``q0``), the joint velocities the least-norm solution of ``J_o dq = (v, 0)`` and
-   ``J_rel dq = 0`` (Eq. 3-5: the grasp kept). The stroke that ends there
-   (``jaxtoss.motion.stroke``) accelerates the held box along the belt to the tray's velocity.
+   velocity ``v``: the joints from the grasp IK (``grasp_configuration``, from its default
+   guess, or from ``q0`` with ``PlaceConfig.warm_start``), the joint velocities the
+   least-norm solution of ``J_o dq = (v, 0)`` and ``J_rel dq = 0`` (Eq. 3-5: the grasp
+   kept). The stroke that ends there (``jaxtoss.motion.stroke``) accelerates the held box
+   along the belt to the tray's velocity.
 3. **The drop**: the box falls ``clearance`` under the exact free flight (Eq. 6-8, drag
    included): it lands on the tray centre after ``flight_time`` (sqrt(2 c / g): 71 ms for
    0.025 m) with the tray's horizontal velocity and ``sqrt(2 g c)`` downwards (0.70 m/s).
@@ -197,11 +198,12 @@ def place_kernel(robot: DualArm, target_position, target_velocity, eta, q0, box_
         return icpt, landing, rel, flight, motion, go
 
     first = evaluate(t_near)
-    # Too late for the closest point: the earliest point the robot can make.
+    # Too late for the closest point: the earliest point the robot can make (evaluated only
+    # then: one branch outside vmap).
     late = first[5].status == InterceptStatus.TOO_LATE
-    second = evaluate(jnp.maximum(t_near, first[5].interception_duration + 1e-3))
-    icpt, landing, rel, flight, motion, go = jax.tree.map(
-        lambda a, b: jnp.where(late, b, a), first, second)
+    icpt, landing, rel, flight, motion, go = jax.lax.cond(
+        late, lambda: evaluate(jnp.maximum(t_near, first[5].interception_duration + 1e-3)),
+        lambda: first)
     in_time = (go.status == InterceptStatus.OK) | (go.status == InterceptStatus.TARGET_STATIONARY)
     usable = rel.feasible & jnp.isfinite(flight) & motion.reached & in_time
     s = PlanStatus
@@ -246,12 +248,7 @@ def plan_place(target_position, target_velocity, *, eta=None, obj: TossObject | 
     Raises:
       ValueError: wrong shapes.
     """
-    for name, value in (("target_position", target_position),
-                        ("target_velocity", target_velocity)):
-        check_array(name, value, last_dims=(3,), finite=False)
-        if np.shape(value) != (3,):
-            raise ValueError(f"{name}: expected shape (3,), got {np.shape(value)}; for many "
-                             "targets vmap place_kernel")
+    P._check_target(target_position, target_velocity, "place_kernel")
     if not isinstance(config, PlannerConfig) or not isinstance(place, PlaceConfig):
         raise TypeError("config, place: expected a PlannerConfig and a PlaceConfig")
     obj = TossObject.paper_box() if obj is None else obj

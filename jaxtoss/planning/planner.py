@@ -107,15 +107,20 @@ def _models_for_call(eta, obj, robot, workspace, throwing_map_, release_orientat
     return robot_, tmap, ws, q0, size, r_des, eta
 
 
-def _front(target_position, target_velocity, eta, obj, robot, workspace, throwing_map_,
-           release_orientation, q0, config):
-    check_array("target_position", target_position, last_dims=(3,), finite=False)
-    check_array("target_velocity", target_velocity, last_dims=(3,), finite=False)
+def _check_target(target_position, target_velocity, kernel: str) -> None:
+    """ValueError naming the argument unless both are one (3,) target (``kernel``: what to
+    vmap for many)."""
     for name, value in (("target_position", target_position),
                         ("target_velocity", target_velocity)):
+        check_array(name, value, last_dims=(3,), finite=False)
         if np.shape(value) != (3,):
             raise ValueError(f"{name}: expected shape (3,), got {np.shape(value)}; for many "
-                             "targets vmap plan_kernel (see jaxtoss.planning.planner)")
+                             f"targets vmap {kernel}")
+
+
+def _front(target_position, target_velocity, eta, obj, robot, workspace, throwing_map_,
+           release_orientation, q0, config):
+    _check_target(target_position, target_velocity, "plan_kernel (see jaxtoss.planning.planner)")
     if not isinstance(config, PlannerConfig):
         raise TypeError(f"config: expected a PlannerConfig, got {type(config).__name__}")
     dtype = jnp.result_type(jnp.asarray(target_position), jnp.float32)

@@ -50,6 +50,10 @@ COLUMNS = ("study", "section", "figures", "paper", "state", "outcome", "belt", "
            "error", "path")
 
 
+#: Summary distributions whose means (with ``<key>_lo``, ``<key>_hi``) are table columns.
+_MEANS = {"cycle_time": "cycle_time_s", "energy": "energy_j"}
+
+
 def _num(x):
     """A summary's number (JSON keeps non-finite numbers as strings)."""
     if x is None:
@@ -92,13 +96,12 @@ def _row(record: dict, path: pathlib.Path) -> dict:
     rel = s.get("release")
     if rel and rel["position_error"]["n"]:
         row["release_position_p90_m"] = rel["position_error"]["p90"]
-    for key, col in (("cycle_time", "cycle_time"), ("energy", "energy")):
+    for key, name in _MEANS.items():
         d = s.get(key)
         if d and d.get("n"):
-            name = "cycle_time_s" if key == "cycle_time" else "energy_j"
             row[name] = _num(d.get("mean"))
             if d.get("mean_ci"):
-                row[f"{col}_lo"], row[f"{col}_hi"] = (_num(v) for v in d["mean_ci"])
+                row[f"{key}_lo"], row[f"{key}_hi"] = (_num(v) for v in d["mean_ci"])
     if s.get("rests_in_tray"):
         row["rests_in_tray"] = s["rests_in_tray"]["fraction"]
     row["statuses"] = ", ".join(f"{k} {v}" for k, v in s["status_counts"].items() if v)
@@ -209,9 +212,8 @@ def _table_line(row, vary) -> str:
             f"{(row.get('date') or '')[:10]} | {_seconds(row.get('seconds'))} |")
 
 
-def _mean_ci(row, col, digits=2) -> str:
-    name = {"cycle_time": "cycle_time_s", "energy": "energy_j"}[col]
-    m, lo, hi = row.get(name), row.get(f"{col}_lo"), row.get(f"{col}_hi")
+def _mean_ci(row, key, digits=2) -> str:
+    m, lo, hi = row.get(_MEANS[key]), row.get(f"{key}_lo"), row.get(f"{key}_hi")
     if m is None:
         return "-"
     if not (_finite(lo) and _finite(hi)):

@@ -249,9 +249,10 @@ def run_study(study: D.Study, out_dir, *, backend: str = "kinematic", method: st
         kwargs = {}
         if "strategy" in _parameters(simulate):
             kwargs["strategy"] = setting.strategy
-        default_physics = dataclasses.replace(setting.physics, agent=PH.PhysicsConfig().agent)
+        # The physics settings themselves (the agent is ``kinematic``, set by simulate).
+        own_physics = dataclasses.replace(setting.physics, agent=PH.PhysicsConfig().agent)
         if backend == "kinematic":
-            if default_physics != PH.PhysicsConfig():
+            if own_physics != PH.PhysicsConfig():
                 raise D.StudyError(f"study {study.name!r}: its physics settings (factor "
                                    f"{study.factor!r}) need a physics backend (backend=mujoco "
                                    "or mjx); the kinematic backend has none")
