@@ -13,6 +13,7 @@ train_fraction: 0.6666667   # of the positions; the rest is the held-out set
 split_seed: 0
 seed: 0                     # EM seeding (a JAX PRNG key)
 x64: false
+devices: null               # split EM's data over this many local devices; null: the default
 
 parameterisation: null      # similarity | planar | cartesian; null: throwing_map.DEFAULT_PARAMETERISATION
 # K: the candidates are fitted on sweep_rows training rows and scored on a validation slice

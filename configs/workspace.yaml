@@ -24,8 +24,8 @@ split_seed: 0                 # of the held-out split's key
 fit_seed: 0                   # of EM's k-means++ key
 eta: null                     # 1/m; null: the object's (one model per eta)
 backend: null                 # QP backend of the labelling solver; null: solve_release_batch's
-devices: null                 # split each chunk over this many local devices (vmap solves;
-                              # jaxtoss.parallel); null: the default device alone
+devices: null                 # split each chunk, and the EM fit's data, over this many local
+                              # devices (vmap solves; jaxtoss.parallel); null: the default device
 x64: false
 out_dir: data/workspace       # chunks/ (resumable), labels.npz, the model, metrics.json, figures
 mixture:

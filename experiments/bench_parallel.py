@@ -3,18 +3,24 @@ the same work split over processes of one ``jax.distributed`` job.
 
 Kernels (``--kernels``): ``shooting`` (``min_speed_release``, ``--n-shooting`` points),
 ``labelling`` (``solve_release_batch`` on conveyor targets, the kernel of the workspace
-labelling, ``--n-labelling`` points) and ``episodes`` (``sim.simulate`` of the default
-scenario, ``--n-episodes``). For each device count ``d`` (those of ``--devices`` that exist)
-it reports the time of one call after a compiling call, the throughput and the efficiency
-``T(1) / (d T(d))``, and checks that the results equal the one-device results (statuses and
-flags exactly, floats to 1e-5, iteration counts within one: XLA vectorises a shard and the
-whole batch differently, which moves the last bit, and a Newton stop test at round-off level
-can then take one more step: 2 of 2,000 shooting points on the CPU).
+labelling, ``--n-labelling`` points), ``episodes`` (``sim.simulate`` of the default scenario,
+``--n-episodes``) and ``em`` (one EM fit, ``learning.em.fit``, of ``--n-em`` synthetic 7-D
+points from 40 Gaussians, K = 40, a fixed 20 iterations: its chunks split over the devices and
+the statistics summed; compared to 1e-4, the summation order differs). For each device count
+``d`` (those of ``--devices`` that exist) it reports the time of one call after a compiling
+call, the throughput and the efficiency ``T(1) / (d T(d))``, and checks that the results equal
+the one-device results (statuses and flags exactly, floats to 1e-5, iteration counts within
+one: XLA vectorises a shard and the whole batch differently, which moves the last bit, and a
+Newton stop test at round-off level can then take one more step: 2 of 2,000 shooting points on
+the CPU).
 
     python experiments/bench_parallel.py                                  # all local GPUs
     XLA_FLAGS=--xla_force_host_platform_device_count=4 \\
         python experiments/bench_parallel.py --n-shooting 2000 --kernels shooting  # CPU check
     python experiments/bench_parallel.py --processes 2 --kernels shooting  # jax.distributed
+
+EM is one data set, not a batch of independent rows, so it has no ``--processes`` form (its
+processes would have to share one mesh); the others do.
 
 With ``--processes P`` the script starts P copies of itself as the processes of one
 ``jax.distributed`` job on this host (``JAXTOSS_COORDINATOR`` and friends, as
@@ -38,7 +44,8 @@ import time
 
 import numpy as np
 
-KERNELS = ("shooting", "labelling", "episodes")
+KERNELS = ("shooting", "labelling", "episodes", "em")
+EM_K, EM_DIM, EM_ITERATIONS = 40, 7, 20
 
 
 def _inputs(kernel, n, seed=0):
@@ -48,6 +55,10 @@ def _inputs(kernel, n, seed=0):
         return x, rng.uniform(0.0, 0.12, n).astype(np.float32)
     if kernel == "labelling":
         return (rng.uniform([0.6, -0.4, 0.0], [0.95, 0.4, 0.3], (n, 3)).astype(np.float32),)
+    if kernel == "em":
+        centres = rng.normal(0.0, 3.0, (EM_K, EM_DIM))
+        x = centres[rng.integers(0, EM_K, n)] + rng.normal(0.0, 1.0, (n, EM_DIM))
+        return (x.astype(np.float32),)
     return (n,)
 
 
@@ -68,6 +79,14 @@ def _call(kernel, args, devices, rows=slice(None)):
         res = release.solve_release_batch(x[rows], 0.1, method="vmap", devices=devices)
         return {"status": np.asarray(res.status), "q": np.asarray(res.q),
                 "feasible": np.asarray(res.feasible)}
+    if kernel == "em":
+        from jaxtoss.learning import em
+
+        (x,) = args
+        cfg = em.EMConfig(max_iterations=EM_ITERATIONS, tol=0.0)
+        gmm, info = em.fit(x[rows], EM_K, jax.random.key(0), config=cfg, devices=devices)
+        return {"means": np.asarray(gmm.means), "weights": np.asarray(gmm.weights),
+                "log_likelihood": np.asarray(info.log_likelihood)}
     from jaxtoss import sim
 
     (n,) = args
@@ -77,8 +96,8 @@ def _call(kernel, args, devices, rows=slice(None)):
     return {"status": np.asarray(ep.status), "landing_error": np.asarray(ep.landing_error)}
 
 
-def _same(a, b):
-    """Equal up to float32 rounding: floats to 1e-5, statuses and flags exactly, iteration
+def _same(a, b, tol=1e-5):
+    """Equal up to float32 rounding: floats to ``tol``, statuses and flags exactly, iteration
     counts within one (a stop test at round-off level can take one more step)."""
     for k in a:
         x, y = a[k], b[k]
@@ -88,7 +107,7 @@ def _same(a, b):
         elif x.dtype.kind in "biu":
             if not np.array_equal(x, y):
                 return False
-        elif not np.allclose(x, y, rtol=1e-5, atol=1e-5, equal_nan=True):
+        elif not np.allclose(x, y, rtol=tol, atol=tol, equal_nan=True):
             return False
     return True
 
@@ -113,7 +132,7 @@ def devices_sweep(kernels, counts, sizes):
                 base = (t, out)
             rows.append({"kernel": kernel, "devices": d, "n": sizes[kernel], "seconds": t,
                          "rate": sizes[kernel] / t, "efficiency": base[0] / (d * t),
-                         "equal": _same(out, base[1])})
+                         "equal": _same(out, base[1], 1e-4 if kernel == "em" else 1e-5)})
             r = rows[-1]
             print(f"| {kernel} | {d} | {r['n']} | {t:.3f} | {r['rate']:.4g} | "
                   f"{r['efficiency']:.0%} | {r['equal']} |", flush=True)
@@ -170,12 +189,16 @@ def main():
     p.add_argument("--n-shooting", type=int, default=100_000)
     p.add_argument("--n-labelling", type=int, default=100_000)
     p.add_argument("--n-episodes", type=int, default=10_000)
+    p.add_argument("--n-em", type=int, default=1_000_000)
     p.add_argument("--processes", type=int, default=0, help="run as P processes instead")
     p.add_argument("--json", help="write the rows here")
     a = p.parse_args()
     kernels = [k for k in a.kernels.split(",") if k]
-    sizes = {"shooting": a.n_shooting, "labelling": a.n_labelling, "episodes": a.n_episodes}
+    sizes = {"shooting": a.n_shooting, "labelling": a.n_labelling, "episodes": a.n_episodes,
+             "em": a.n_em}
     if a.processes:
+        if "em" in kernels:
+            p.error("--processes: the em kernel is one data set (see the docstring)")
         ok = all(processes_sweep(k, sizes[k], a.processes) for k in kernels)
         raise SystemExit(0 if ok else 1)
     import jax

@@ -184,7 +184,8 @@ def run(cfg: DictConfig) -> dict:
                             key=jax.random.key(int(cfg.fit_seed)), eta=eta,
                             n_components=wcfg.n_components, pass_fraction=wcfg.pass_fraction,
                             em_config=jaxtoss_config.build(mixture.EMConfig, cfg.mixture,
-                                                           where="mixture"))
+                                                           where="mixture"),
+                            devices=devices)
     fit_s = time.perf_counter() - t0
     train_recall = float(np.mean(np.asarray(ws.is_tossable(data.points[train & data.feasible]))))
     heldout = W.evaluate(ws, data.points[data.heldout], data.feasible[data.heldout])

@@ -94,6 +94,7 @@ def run(cfg: DictConfig) -> dict:
     out = pathlib.Path(HydraConfig.get().runtime.output_dir)
     dtype = np.float64 if cfg.x64 else np.float32
     em = jaxtoss_config.build(EMConfig, cfg.mixture, where="mixture")
+    devices = None if cfg.get("devices") is None else int(cfg.devices)
     parameterisation = cfg.parameterisation or tmap.DEFAULT_PARAMETERISATION
     compare_k = int(cfg.compare.n_components or tmap.DEFAULT_N_COMPONENTS)
     path = pathlib.Path(hydra.utils.to_absolute_path(cfg.dataset))
@@ -124,7 +125,7 @@ def run(cfg: DictConfig) -> dict:
     for p in cfg.compare.parameterisations:
         t0 = time.perf_counter()
         tm, res = tmap.train(*sweep_rows, key, parameterisation=p, n_components=compare_k,
-                             em=em, **domain)
+                             em=em, devices=devices, **domain)
         fit_s = time.perf_counter() - t0
         m = tmap.evaluate(tm, *test_small)
         row = {"parameterisation": p, "n_components": compare_k,
@@ -142,7 +143,7 @@ def run(cfg: DictConfig) -> dict:
     for k in cfg.n_components:
         t0 = time.perf_counter()
         tm, res = tmap.train(*fit_rows, key, parameterisation=parameterisation,
-                             n_components=int(k), em=em, **domain)
+                             n_components=int(k), em=em, devices=devices, **domain)
         fit_s = time.perf_counter() - t0
         m = tmap.evaluate(tm, *val_rows, landing=False)
         row = {"n_components": int(k), "fit_s": round(fit_s, 1), "bic": float(res.bic[0]),
@@ -167,7 +168,7 @@ def run(cfg: DictConfig) -> dict:
     final_rows = _subsample(train_rows, cfg.max_train_rows, np.random.default_rng(cfg.seed + 5))
     t0 = time.perf_counter()
     tm, res = tmap.train(*final_rows, key, parameterisation=parameterisation,
-                         n_components=int(k_best), em=em, **domain)
+                         n_components=int(k_best), em=em, devices=devices, **domain)
     fit_s = time.perf_counter() - t0
     pred = tmap.predict_chunked(tm, *test_rows[:2])
     err, dist = tmap.landing_errors(*test_rows[:2], pred)

@@ -59,6 +59,27 @@ def devices(out):
         arrays.update({f"{name}_{k}": np.asarray(getattr(ep, k))
                        for k in ("status", "landing_error", "release_time", "release_position",
                                  "release_velocity", "cycle_time")})
+    # EM (one data set, its chunks split; statistics summed): 4 and 3 devices vs one.
+    from jaxtoss.learning import em
+
+    rng = np.random.default_rng(3)
+    centres = rng.normal(0.0, 2.0, (6, 3))
+    xs = (centres[rng.integers(0, 6, 2003)] + rng.normal(0.0, 0.7, (2003, 3))).astype(np.float32)
+    w = rng.uniform(0.5, 2.0, 2003).astype(np.float32)
+    cfg = em.EMConfig(max_iterations=25, tol=0.0, chunk_size=250, n_init=2)
+    for name, devs in (("em_one", None), ("em_four", 4), ("em_three", 3)):
+        init = em.initialize(xs, 6, jax.random.key(2), config=cfg, sample_weight=w,
+                             devices=devs)
+        gmm, info = em.fit(xs, 6, jax.random.key(2), config=cfg, sample_weight=w, devices=devs)
+        again, again_info = em.fit_from(xs, gmm, config=cfg, sample_weight=w, devices=devs)
+        arrays.update({f"{name}_init_means": np.asarray(init.means),
+                       f"{name}_means": np.asarray(gmm.means),
+                       f"{name}_covariances": np.asarray(gmm.covariances),
+                       f"{name}_weights": np.asarray(gmm.weights),
+                       f"{name}_log_likelihood": np.asarray(info.all_log_likelihoods),
+                       f"{name}_n_iter": np.asarray(info.n_iter),
+                       f"{name}_from_means": np.asarray(again.means),
+                       f"{name}_from_log_likelihood": np.asarray(again_info.log_likelihood)})
     # shard_apply's own contract: padding, a replicated argument, an odd batch.
     fn = _scaled_sum
     a = np.arange(10.0, dtype=np.float32).reshape(5, 2)

@@ -102,6 +102,24 @@ def test_sharded_episodes_equal_one_device(sharded):
     assert np.all(sharded["episodes_one_status"] == 0)
 
 
+@pytest.mark.parametrize("devices", ["four", "three"])
+def test_sharded_em_equals_one_device(sharded, devices):
+    """One weighted EM fit (2,003 points in 9 chunks of 250, padded to 12 on 4 devices and
+    to 9 on 3; 2 restarts of a fixed 25 iterations) with its chunks split over the devices:
+    the k-means++ seeding is the one-device seeding, and the fit equals it to float32
+    summation-order rounding (the per-device sums are added in another order)."""
+    one, many = (lambda k: sharded[f"em_one_{k}"]), (lambda k: sharded[f"em_{devices}_{k}"])
+    np.testing.assert_allclose(many("init_means"), one("init_means"), rtol=1e-5, atol=1e-5)
+    for k in ("means", "covariances", "weights", "log_likelihood", "from_means",
+              "from_log_likelihood"):
+        np.testing.assert_allclose(many(k), one(k), rtol=2e-5, atol=2e-5, err_msg=k)
+    assert int(many("n_iter")) == int(one("n_iter")) == 25
+    # EM moved the parameters from its initialisation (the comparison is not of two copies
+    # of the seeding), and the two restarts ended in different places.
+    assert np.max(np.abs(one("means") - one("init_means"))) > 1e-2
+    assert abs(float(np.diff(one("log_likelihood"))[0])) > 1e-4
+
+
 def test_shard_apply_pads_and_replicates(sharded):
     a = np.arange(10.0).reshape(5, 2)
     np.testing.assert_array_equal(sharded["apply"], 3.0 * a.sum(axis=1))

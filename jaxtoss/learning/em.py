@@ -17,6 +17,12 @@ Where this departs from the paper:
 * Convergence is scikit-learn's: stop when the change of the mean log-likelihood per sample
   is below ``tol``. ``FitInfo.log_likelihood`` is that of the returned parameters (one extra
   E-step, as scikit-learn's final E-step).
+* Several devices (``devices=``): the chunks are split over a one-axis mesh (the last shard
+  padded with empty chunks) and every pass runs inside ``jax.shard_map``: each device scans its
+  own chunks and the sufficient statistics are summed over the devices (``lax.psum``), so every
+  device takes the same M-step and the same stopping decision. k-means++ draws its points with
+  Gumbel noise indexed by the global row, so the seeding is the single-device one; the results
+  equal the single-device fit to summation-order rounding.
 * An empty component keeps its previous mean and covariance and a tiny positive weight
   (its count floored at ``EMPTY_COUNT_EPS`` machine epsilons, as scikit-learn); a covariance
   whose Cholesky factorisation fails keeps its previous value.
@@ -27,7 +33,10 @@ one frozen dataclass, ``EMConfig`` (the one source of their defaults, served to 
 through JAX PRNG keys.
 
 The dtype (float32 or float64) follows the data; every EM pass traces its products at
-``HIGHEST`` precision, as ``jaxtoss.learning.gmm`` says.
+``HIGHEST`` precision, as ``jaxtoss.learning.gmm`` says. The passes themselves (E-step
+statistics, M-step, k-means++, Lloyd, the EM loop) are ``jaxtoss.learning.em_passes``; this
+module holds the settings, the checks, the compiled programs (one device or sharded) and the
+public functions.
 
 References:
   M. Bombile and A. Billard, "Bimanual dynamic grabbing and tossing of objects onto a moving
@@ -46,15 +55,24 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
-from jax.scipy.special import logsumexp
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
 
+from jaxtoss import parallel
 from jaxtoss._checks import check_array, is_traced
-from jaxtoss._precision import highest_precision
+from jaxtoss.learning.em_passes import (
+    EMPTY_COUNT_EPS,
+    _Data,
+    _em,
+    _initialize,
+    _prepare,
+    _raw_ll,
+    _to_raw,
+    _to_std,
+)
 from jaxtoss.learning.gmm import (
     GMM,
-    CholeskyMixture,
     _check_gmm,
-    _factorize,
     log_prob,
     n_parameters,
 )
@@ -70,15 +88,6 @@ __all__ = [
     "initialize",
     "select_bic",
 ]
-
-EMPTY_COUNT_EPS = 10
-"""A component's count is floored at this many machine epsilons (scikit-learn's rule), so an
-empty component keeps a tiny positive weight instead of dividing by zero."""
-
-_MIN_LLOYD_COUNT = 1e-30
-"""Floor of a Lloyd cluster's count in the division of its sum (empty clusters keep their
-centre anyway)."""
-
 
 @dataclasses.dataclass(frozen=True)
 class EMConfig:
@@ -189,214 +198,22 @@ def _check_data(data, sample_weight, n_components: int):
     return x, sample_weight
 
 
-# ----------------------------------------------------------------------------------------------
-# EM
-# ----------------------------------------------------------------------------------------------
+# The three EM programs, each ``core(data, *args, n_components, config, n_rows, axis)``: one
+# device (``axis`` None) or, inside ``shard_map``, one device's shard of the chunks.
 
 
-class _Data(NamedTuple):
-    """Standardised, padded and chunked data."""
-
-    x: jax.Array  # (n_chunks, C, D) standardised points (padding rows are zero)
-    w: jax.Array  # (n_chunks, C) sample weights, mean 1 over real rows, 0 on padding
-    loc: jax.Array  # (D,) the data mean that was subtracted
-    scale: jax.Array  # (D,) the scale that was divided out
-    n: jax.Array  # () total weight (= N)
-
-
-@highest_precision
-def _prepare(x, sample_weight, chunk_size: int) -> _Data:
-    n, d = x.shape
-    w = jnp.ones((n,), x.dtype) if sample_weight is None else sample_weight.astype(x.dtype)
-    w = w * (n / jnp.sum(w))
-    loc = jnp.sum(w[:, None] * x, axis=0) / n
-    var = jnp.sum(w[:, None] * (x - loc) ** 2, axis=0) / n
-    scale = jnp.where(var > 0, jnp.sqrt(var), 1.0).astype(x.dtype)
-    xs = (x - loc) / scale
-    c = min(chunk_size, n)
-    n_chunks = -(-n // c)
-    pad = n_chunks * c - n
-    xs = jnp.pad(xs, ((0, pad), (0, 0))).reshape(n_chunks, c, d)
-    w = jnp.pad(w, (0, pad)).reshape(n_chunks, c)
-    return _Data(xs, w, loc, scale, jnp.asarray(n, x.dtype))
-
-
-@highest_precision
-def _stats_pass(data: _Data, shift, resp_fn):
-    """One chunked pass: weighted sufficient statistics about ``shift`` (K, D).
-
-    Returns (nk (K,), s1 (K, D), s2 (K, D, D), total log-likelihood ()).
-    """
-    k, d = shift.shape
-    dt = data.x.dtype
-
-    def step(acc, chunk):
-        x, w = chunk
-        diff = x[:, None, :] - shift  # (C, K, D)
-        r, ll = resp_fn(diff)
-        rw = r * w[:, None]
-        nk, s1, s2, tot = acc
-        return (
-            nk + jnp.sum(rw, axis=0),
-            s1 + jnp.einsum("ck,ckd->kd", rw, diff),
-            s2 + jnp.einsum("ck,ckd,cke->kde", rw, diff, diff),
-            tot + jnp.sum(w * ll),
-        ), None
-
-    zero = (jnp.zeros((k,), dt), jnp.zeros((k, d), dt), jnp.zeros((k, d, d), dt), jnp.zeros((), dt))
-    acc, _ = lax.scan(step, zero, (data.x, data.w))
-    return acc
-
-
-def _hard_resp(diff):
-    d2 = jnp.sum(diff * diff, axis=-1)
-    return jax.nn.one_hot(jnp.argmin(d2, axis=-1), diff.shape[1], dtype=diff.dtype), jnp.zeros(
-        diff.shape[:1], diff.dtype
-    )
-
-
-def _soft_resp(mix: CholeskyMixture):
-    @highest_precision
-    def fn(diff):
-        z = jnp.einsum("kij,ckj->cki", mix.whiten, diff)
-        logp = mix.log_norm - 0.5 * jnp.sum(z * z, axis=-1)
-        ll = logsumexp(logp, axis=-1)
-        return jnp.exp(logp - ll[:, None]), ll
-
-    return fn
-
-
-@highest_precision
-def _m_step(stats, shift, prev_cov, reg):
-    """Weights, means, covariances from shifted sums; empty components keep the previous ones."""
-    nk, s1, s2, _ = stats
-    dt = nk.dtype
-    tiny = EMPTY_COUNT_EPS * jnp.finfo(dt).eps
-    empty = nk < tiny
-    nk = nk + tiny
-    delta = s1 / nk[:, None]
-    means = jnp.where(empty[:, None], shift, shift + delta)
-    cov = s2 / nk[:, None, None] - delta[:, :, None] * delta[:, None, :]
-    cov = 0.5 * (cov + jnp.swapaxes(cov, -1, -2)) + jnp.diag(reg)
-    cov = jnp.where(empty[:, None, None], prev_cov, cov)
-    ok = jnp.all(jnp.isfinite(jnp.linalg.cholesky(cov)), axis=(-1, -2))
-    cov = jnp.where(ok[:, None, None], cov, prev_cov)
-    return GMM(nk / jnp.sum(nk), means, cov)
-
-
-@highest_precision
-def _kmeans_pp(key, data: _Data, k: int):
-    """Greedy k-means++ seeding (weighted D^2 sampling, 2 + log K trials per centre)."""
-    x = data.x.reshape(-1, data.x.shape[-1])
-    w = data.w.reshape(-1)
-    n_trials = 2 + int(math.log(k))
-    key, sub = jax.random.split(key)
-    first = jax.random.categorical(sub, jnp.log(w))
-    d2 = jnp.sum((x - x[first]) ** 2, axis=-1)
-    centers = jnp.zeros((k, x.shape[-1]), x.dtype).at[0].set(x[first])
-
-    def body(j, carry):
-        centers, d2, key = carry
-        key, sub = jax.random.split(key)
-        pot = w * d2
-        logits = jnp.where(jnp.sum(pot) > 0, jnp.log(pot), jnp.log(w))
-        cand = jax.random.categorical(sub, logits, shape=(n_trials,))
-        dc = jnp.sum((x[:, None, :] - x[cand]) ** 2, axis=-1)  # (N, n_trials)
-        dc = jnp.minimum(d2[:, None], dc)
-        best = jnp.argmin(jnp.sum(w[:, None] * dc, axis=0))
-        return centers.at[j].set(x[cand[best]]), dc[:, best], key
-
-    centers, _, _ = lax.fori_loop(1, k, body, (centers, d2, key))
-    return centers
-
-
-@highest_precision
-def _lloyd(data: _Data, centers):
-    """One Lloyd iteration (chunked); an empty cluster keeps its centre.
-
-    Squared distances by the expansion ``|x|^2 - 2 x.c + |c|^2`` (one GEMM per chunk): the data
-    are standardised, and only the arg-min is used.
-    """
-    k, d = centers.shape
-    c2 = jnp.sum(centers**2, axis=-1)
-
-    def step(acc, chunk):
-        x, w = chunk
-        d2 = c2 - 2.0 * jnp.dot(x, centers.T)  # |x|^2 does not change argmin
-        onehot = jax.nn.one_hot(jnp.argmin(d2, axis=-1), k, dtype=x.dtype) * w[:, None]
-        return (acc[0] + jnp.sum(onehot, axis=0), acc[1] + jnp.dot(onehot.T, x)), None
-
-    zero = (jnp.zeros((k,), centers.dtype), jnp.zeros((k, d), centers.dtype))
-    (nk, s), _ = lax.scan(step, zero, (data.x, data.w))
-    return jnp.where((nk > 0)[:, None], s / jnp.maximum(nk, _MIN_LLOYD_COUNT)[:, None], centers)
-
-
-@highest_precision
-def _initialize(key, data: _Data, k: int, kmeans_iterations: int, reg):
-    """k-means++ and Lloyd in standardised space; a GMM from the final hard assignment."""
-    centers = lax.fori_loop(0, kmeans_iterations, lambda _, c: _lloyd(data, c),
-                            _kmeans_pp(key, data, k))
-    eye = jnp.broadcast_to(jnp.eye(centers.shape[-1], dtype=centers.dtype), (k,) + reg.shape * 2)
-    return _m_step(_stats_pass(data, centers, _hard_resp), centers, eye, reg)
-
-
-@highest_precision
-def _em(data: _Data, init: GMM, max_iterations: int, tol, reg):
-    """EM in standardised space from ``init``; returns (GMM, mean ll, n_iter, converged)."""
-    dt = data.x.dtype
-
-    def e_m(gmm):
-        stats = _stats_pass(data, gmm.means, _soft_resp(_factorize(*gmm)))
-        return _m_step(stats, gmm.means, gmm.covariances, reg), stats[3] / data.n
-
-    def cond(state):
-        _, _, it, conv = state
-        return (it < max_iterations) & ~conv
-
-    def body(state):
-        gmm, prev, it, _ = state
-        new, ll = e_m(gmm)
-        return new, ll, it + 1, jnp.abs(ll - prev) < tol
-
-    state = (init, jnp.asarray(-jnp.inf, dt), jnp.asarray(0, jnp.int32), jnp.asarray(False))
-    gmm, _, n_iter, converged = lax.while_loop(cond, body, state)
-    final_ll = _stats_pass(data, gmm.means, _soft_resp(_factorize(*gmm)))[3] / data.n
-    return gmm, final_ll, n_iter, converged
-
-
-def _to_raw(gmm: GMM, data: _Data) -> GMM:
-    s = data.scale
-    return GMM(
-        gmm.weights, data.loc + s * gmm.means, gmm.covariances * s[:, None] * s[None, :]
-    )
-
-
-def _to_std(gmm: GMM, data: _Data) -> GMM:
-    s = data.scale
-    return GMM(
-        gmm.weights, (gmm.means - data.loc) / s, gmm.covariances / (s[:, None] * s[None, :])
-    )
-
-
-def _raw_ll(ll_std, data: _Data):
-    return ll_std - jnp.sum(jnp.log(data.scale))
-
-
-@functools.partial(jax.jit, static_argnames=("n_components", "config"))
-def _initialize_jit(x, sample_weight, key, n_components: int, config: EMConfig):
-    data = _prepare(x, sample_weight, config.chunk_size)
+def _initialize_core(data: _Data, key, *, n_components, config, n_rows, axis=None):
     reg = config.reg_covar / data.scale**2
-    return _to_raw(_initialize(key, data, n_components, config.kmeans_iterations, reg), data)
+    return _to_raw(_initialize(key, data, n_components, config.kmeans_iterations, reg, n_rows,
+                               axis), data)
 
 
-@functools.partial(jax.jit, static_argnames=("n_components", "config"))
-def _fit_jit(x, sample_weight, key, n_components: int, config: EMConfig):
-    data = _prepare(x, sample_weight, config.chunk_size)
+def _fit_core(data: _Data, key, *, n_components, config, n_rows, axis=None):
     reg = config.reg_covar / data.scale**2
 
     def one(key):
-        init = _initialize(key, data, n_components, config.kmeans_iterations, reg)
-        return _em(data, init, config.max_iterations, config.tol, reg)
+        init = _initialize(key, data, n_components, config.kmeans_iterations, reg, n_rows, axis)
+        return _em(data, init, config.max_iterations, config.tol, reg, axis)
 
     gmms, lls, iters, convs = lax.map(one, jax.random.split(key, config.n_init))
     best = jnp.argmax(jnp.where(jnp.isfinite(lls), lls, -jnp.inf))
@@ -405,13 +222,63 @@ def _fit_jit(x, sample_weight, key, n_components: int, config: EMConfig):
     return _to_raw(gmm, data), FitInfo(raw_lls[best], iters[best], convs[best], raw_lls)
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
-def _fit_from_jit(x, sample_weight, init, config: EMConfig):
-    data = _prepare(x, sample_weight, config.chunk_size)
+def _fit_from_core(data: _Data, init, *, n_components, config, n_rows, axis=None):
+    del n_components, n_rows
     reg = config.reg_covar / data.scale**2
-    gmm, ll, it, conv = _em(data, _to_std(init, data), config.max_iterations, config.tol, reg)
+    gmm, ll, it, conv = _em(data, _to_std(init, data), config.max_iterations, config.tol, reg,
+                            axis)
     ll = _raw_ll(ll, data)
     return _to_raw(gmm, data), FitInfo(ll, it, conv, ll[None])
+
+
+@functools.partial(jax.jit, static_argnames=("core", "n_components", "config", "n_shards"))
+def _prepare_and_run(x, sample_weight, arg, *, core, n_components, config, n_shards=1):
+    """One device: prepare and run ``core``; several (``n_shards`` > 1): only prepare."""
+    data = _prepare(x, sample_weight, config.chunk_size, n_shards)
+    if n_shards > 1:
+        return data
+    return core(data, arg, n_components=n_components, config=config, n_rows=x.shape[0])
+
+
+@functools.lru_cache(maxsize=32)
+def _sharded_program(core, mesh, n_components: int, config: EMConfig, n_rows: int):
+    def run(x, w, loc, scale, n, arg):
+        return core(_Data(x, w, loc, scale, n), arg, n_components=n_components, config=config,
+                    n_rows=n_rows, axis=parallel.AXIS)
+
+    rows = P(parallel.AXIS)
+    return jax.jit(jax.shard_map(run, mesh=mesh, in_specs=(rows, rows, P(), P(), P(), P()),
+                                 out_specs=P(), check_vma=False))
+
+
+def _fit_jit(x, sample_weight, key, n_components: int, config: EMConfig):
+    """The one-device fit (traced by the precision tests)."""
+    return _prepare_and_run(x, sample_weight, key, core=_fit_core, n_components=n_components,
+                            config=config)
+
+
+def _fit_from_jit(x, sample_weight, init, config: EMConfig):
+    """The one-device ``fit_from`` (traced by the precision tests)."""
+    return _prepare_and_run(x, sample_weight, init, core=_fit_from_core,
+                            n_components=init.means.shape[0], config=config)
+
+
+def _run(core, x, sample_weight, arg, n_components: int, config: EMConfig, devices):
+    """``core`` on one device, or with the chunks split over ``devices``."""
+    devs = None if devices is None else parallel.device_list(devices)
+    if devs is None or len(devs) == 1:
+        with jax.default_device(None if devs is None else devs[0]):
+            return _prepare_and_run(x, sample_weight, arg, core=core, n_components=n_components,
+                                    config=config)
+    mesh = parallel.batch_mesh(devs)
+    data = _prepare_and_run(x, sample_weight, None, core=core, n_components=n_components,
+                            config=config, n_shards=len(devs))
+    rows, whole = NamedSharding(mesh, P(parallel.AXIS)), NamedSharding(mesh, P())
+    args = [jax.device_put(a, rows) for a in (data.x, data.w)]
+    args += [jax.device_put(a, whole) for a in (data.loc, data.scale, data.n)]
+    args.append(jax.tree.map(lambda a: jax.device_put(a, whole), arg))
+    program = _sharded_program(core, mesh, n_components, config, int(x.shape[0]))
+    return program(*args)
 
 
 def _em_config(config) -> EMConfig:
@@ -424,7 +291,7 @@ def _em_config(config) -> EMConfig:
 
 
 def initialize(data, n_components: int, key: jax.Array, *, config: EMConfig | None = None,
-               sample_weight=None) -> GMM:
+               sample_weight=None, devices=None) -> GMM:
     """The EM initialisation used by ``fit``: k-means++ seeding, Lloyd, hard-assignment GMM.
 
     One data set (not batched).
@@ -436,17 +303,20 @@ def initialize(data, n_components: int, key: jax.Array, *, config: EMConfig | No
       config: ``EMConfig`` (uses ``kmeans_iterations``, ``reg_covar``, ``chunk_size``);
         None: the defaults.
       sample_weight: (N,) optional non-negative weights.
+      devices: None (the default device), an int (the first that many local devices) or a
+        list: the data's chunks are split over them and the statistics summed
+        (``jaxtoss.parallel``); equal to the one-device result to summation-order rounding.
 
     Returns:
       GMM with weights (K,), means (K, D), covariances (K, D, D).
     """
     config = _em_config(config)
     x, sw = _check_data(data, sample_weight, n_components)
-    return _initialize_jit(x, sw, key, int(n_components), config)
+    return _run(_initialize_core, x, sw, key, int(n_components), config, devices)
 
 
 def fit(data, n_components: int, key: jax.Array, *, config: EMConfig | None = None,
-        sample_weight=None) -> tuple[GMM, FitInfo]:
+        sample_weight=None, devices=None) -> tuple[GMM, FitInfo]:
     """Fit a full-covariance GMM by EM (jitted; one compiled program per K and config).
 
     One data set (not batched). Memory besides the data: ``O(chunk_size * n_components * D)``
@@ -459,6 +329,9 @@ def fit(data, n_components: int, key: jax.Array, *, config: EMConfig | None = No
       config: ``EMConfig`` (all fields); None: the defaults.
       sample_weight: (N,) optional non-negative weights (log-likelihoods become weighted
         means).
+      devices: None (the default device), an int (the first that many local devices) or a
+        list: the data's chunks are split over them and the statistics summed
+        (``jaxtoss.parallel``); equal to the one-device result to summation-order rounding.
 
     Returns:
       (GMM with weights (K,), means (K, D), covariances (K, D, D); ``FitInfo``).
@@ -469,11 +342,11 @@ def fit(data, n_components: int, key: jax.Array, *, config: EMConfig | None = No
     """
     config = _em_config(config)
     x, sw = _check_data(data, sample_weight, n_components)
-    return _fit_jit(x, sw, key, int(n_components), config)
+    return _run(_fit_core, x, sw, key, int(n_components), config, devices)
 
 
 def fit_from(data, init: GMM, *, config: EMConfig | None = None,
-             sample_weight=None) -> tuple[GMM, FitInfo]:
+             sample_weight=None, devices=None) -> tuple[GMM, FitInfo]:
     """Run EM from given parameters (same algorithm and criterion as ``fit``).
 
     One data set (not batched).
@@ -484,6 +357,9 @@ def fit_from(data, init: GMM, *, config: EMConfig | None = None,
       config: ``EMConfig`` (uses ``max_iterations``, ``tol``, ``reg_covar``, ``chunk_size``);
         None: the defaults.
       sample_weight: (N,) optional non-negative weights.
+      devices: None (the default device), an int (the first that many local devices) or a
+        list: the data's chunks are split over them and the statistics summed
+        (``jaxtoss.parallel``); equal to the one-device result to summation-order rounding.
 
     Returns:
       (fitted GMM, ``FitInfo``).
@@ -494,7 +370,7 @@ def fit_from(data, init: GMM, *, config: EMConfig | None = None,
     if x.shape[1] != init.means.shape[1]:
         raise ValueError(f"data: D = {x.shape[1]} but init has D = {init.means.shape[1]}")
     init = GMM(*(jnp.asarray(a, x.dtype) for a in init))
-    return _fit_from_jit(x, sw, init, config)
+    return _run(_fit_from_core, x, sw, init, init.means.shape[0], config, devices)
 
 
 def bic(gmm: GMM, data, sample_weight=None) -> jax.Array:
@@ -525,6 +401,7 @@ def select_bic(
     *,
     config: EMConfig | None = None,
     sample_weight=None,
+    devices=None,
 ) -> tuple[GMM, BICResult]:
     """Fit one GMM per candidate K and keep the one of lowest BIC.
 
@@ -537,6 +414,7 @@ def select_bic(
       config: ``EMConfig`` of every ``fit``; None: the defaults.
       sample_weight: (N,) optional non-negative weights, rescaled to sum to N; the BIC is then
         ``-2 N (weighted mean log-likelihood) + n_params log N``.
+      devices: as ``fit`` (every candidate's fit is split over them).
 
     Returns:
       (best GMM, ``BICResult``).
@@ -548,7 +426,7 @@ def select_bic(
     n, d = x.shape
     gmms, infos, bics = [], [], []
     for k, sub in zip(cands, jax.random.split(key, len(cands)), strict=True):
-        gmm, info = fit(x, k, sub, config=config, sample_weight=sw)
+        gmm, info = fit(x, k, sub, config=config, sample_weight=sw, devices=devices)
         gmms.append(gmm)
         infos.append(info)
         bics.append(-2.0 * n * float(info.log_likelihood) + n_parameters(k, d) * math.log(n))

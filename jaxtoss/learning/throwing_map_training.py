@@ -64,7 +64,8 @@ def train(relative_landing, eta, velocity, key, *,
           parameterisation: str = DEFAULT_PARAMETERISATION,
           n_components: int | Sequence[int] = DEFAULT_N_COMPONENTS, eta_range=None,
           reach_range=None, cone_half_angle=None, info=None,
-          em: mixture.EMConfig | None = None) -> tuple[ThrowingMap, mixture.BICResult]:
+          em: mixture.EMConfig | None = None,
+          devices=None) -> tuple[ThrowingMap, mixture.BICResult]:
     """Fit a throwing map to minimum-speed solutions (EM on standardised GMR data).
 
     One data set (not batched).
@@ -80,6 +81,8 @@ def train(relative_landing, eta, velocity, key, *,
       cone_half_angle: trained cone about +x (rad); default: the data's widest direction.
       info: dict stored in the model (training configuration, metrics).
       em: EM settings of ``mixture.select_bic``; None: ``mixture.EMConfig()``.
+      devices: split every EM fit's data over these devices (``mixture.fit``); None: the
+        default device.
 
     Returns:
       ``(ThrowingMap, mixture.BICResult)``.
@@ -97,7 +100,7 @@ def train(relative_landing, eta, velocity, key, *,
     scale = np.where(scale > 0, scale, 1.0)
     std = ((data - loc) / scale).astype(x.dtype)
     cands = (n_components,) if isinstance(n_components, int | np.integer) else n_components
-    gmm, res = mixture.select_bic(std, cands, key, config=em)
+    gmm, res = mixture.select_bic(std, cands, key, config=em, devices=devices)
     d_in = f.shape[-1]
     rho = np.linalg.norm(x, axis=-1)
     if eta_range is None:

@@ -485,7 +485,7 @@ _FLOOR_SLACK = 1e-9
 def fit_workspace(points, feasible, *, key, eta: float = BOX_ETA,
                   n_components: int | Sequence[int] = N_COMPONENTS,
                   pass_fraction: float = PASS_FRACTION, info: dict | None = None,
-                  em_config: mixture.EMConfig | None = None,
+                  em_config: mixture.EMConfig | None = None, devices=None,
                   ) -> tuple[TossableWorkspace, mixture.BICResult]:
     """Fit the tossable workspace: GMM of the feasible points (BIC over K) and delta (Sec. 5).
 
@@ -499,6 +499,8 @@ def fit_workspace(points, feasible, *, key, eta: float = BOX_ETA,
       info: dict stored in the model; ``delta_relative`` (delta over the largest training
         likelihood), ``n_feasible`` and the BIC sweep are added.
       em_config: ``mixture.EMConfig`` of every EM fit; None: its defaults.
+      devices: split every EM fit's data over these devices (``mixture.fit``); None: the
+        default device.
 
     Returns:
       ``(TossableWorkspace, mixture.BICResult)``; the model's dtype is the data's (float32,
@@ -521,7 +523,7 @@ def fit_workspace(points, feasible, *, key, eta: float = BOX_ETA,
              else tuple(int(k) for k in n_components))
     if len(data) < max(cands):
         raise ValueError(f"feasible: {len(data)} feasible points, fewer than K = {max(cands)}")
-    gmm, res = mixture.select_bic(data, cands, key, config=em_config)
+    gmm, res = mixture.select_bic(data, cands, key, config=em_config, devices=devices)
     ws = TossableWorkspace.from_gmm(gmm, 1.0, eta)
     ll = np.asarray(ws.log_likelihood(data), np.float64)
     delta = threshold_for(ll, pass_fraction)
