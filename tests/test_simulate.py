@@ -16,7 +16,8 @@ g = 9.81, to the landing plane, descending), the tray's motion (0.30 m/s along -
 tray frame written out by hand, the release accuracy computed here in numpy.
 
 Not covered (compile time): ``method="vmap"`` (a vmapped program compiles in over a minute on
-a CPU); ``test_vmap_agrees_with_map`` runs it with ``JAXTOSS_SLOW=1``.
+a CPU); ``test_vmap_agrees_with_map`` and ``test_vmapped_replan_rule_changes_no_episode`` run it
+with ``JAXTOSS_SLOW=1``.
 
 Tolerances are float32's and stated where used.
 """
@@ -183,6 +184,44 @@ def test_vmap_agrees_with_map(run, models):
     np.testing.assert_allclose(_np(v, "release_time"), _np(run, "release_time"),
                                atol=1.01 * DT)
     np.testing.assert_allclose(_np(v, "landing_error"), _np(run, "landing_error"), atol=5e-3)
+
+
+@pytest.mark.skipif(os.environ.get("JAXTOSS_SLOW") != "1",
+                    reason="vmap compiles for minutes on a CPU: JAXTOSS_SLOW=1 runs it")
+def test_vmapped_replan_rule_changes_no_episode(models, monkeypatch):
+    """Under ``jax.vmap`` ``agent_replan`` runs its batching rule (``agent_replan_batch``: a
+    re-plan computed only in periods where some member re-plans); member by member the
+    episodes equal those of the plain vmapped re-plan (its cond a select: every member
+    planning at every period): the same statuses and release ticks, floats to 1e-4 (two
+    programs fuse their arithmetic differently, and the stroke's IK carries the last bits
+    into the release: measured 3.2e-5 m/s of release velocity, 1.3e-6 m of landing). A
+    pull-back during the transport makes members
+    re-plan while carrying the box (the carrying planner's branch)."""
+    from jaxtoss.sim import agent as AG
+    from jaxtoss.sim import kinematic as K
+
+    scen = dataclasses.replace(SCENARIO, duration=12.0, profile=BeltProfile(
+        kind="pull_back", event_window=(3.6, 4.4), pull_back_speed=-0.15,
+        pull_back_duration=1.0))
+    cfg = KinematicConfig()
+    keys = jax.random.split(KEY, 4)
+
+    def batch():
+        return jax.jit(jax.vmap(lambda k: K.episode(scen, models, k, cfg)[0]))(keys)
+
+    ruled = batch()
+    monkeypatch.setattr(AG, "agent_replan", AG._agent_replan_one)
+    plain = batch()
+    for name in FIELDS:
+        a, b = _np(ruled, name), _np(plain, name)
+        if np.issubdtype(a.dtype, np.floating) and name != "release_time":
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4, err_msg=name)
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=name)
+    # Some member re-planned while carrying: its release came later than the unperturbed one
+    # would (about 6 s), or it retreated.
+    rt = _np(ruled, "release_time")
+    assert np.any(~np.isfinite(rt) | (rt > 6.5))
 
 
 # --------------------------------------------------------------------------------------------

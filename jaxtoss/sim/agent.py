@@ -23,7 +23,10 @@ intercept (pulled back, or past it): then it re-plans at 10 Hz and takes the fir
 While the start is far (more than ``replan_lookahead`` ahead) it re-plans at 1 Hz only. Why
 inside jit: whole batches of episodes run as one program (``jax.vmap`` on a GPU, ``lax.map``
 on a CPU, where each episode skips the work it does not need); a host-side re-plan would
-stop every episode at every period and serialise them.
+stop every episode at every period and serialise them. Under ``jax.vmap`` the re-plan's
+``lax.cond`` would become a select (every member planning at every period: 20x slower
+episodes); ``agent_replan`` therefore carries a batching rule (``custom_vmap``): vmapped, it
+plans for the batch only in periods where some member re-plans (``agent_replan_batch``).
 
 All functions are single-instance and pure (batch with ``jax.vmap`` or ``lax.map``).
 
@@ -34,6 +37,7 @@ References:
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -55,11 +59,16 @@ __all__ = [
     "KinematicConfig",
     "Models",
     "Record",
+    "ReplanRequest",
     "agent_act",
     "agent_init",
     "agent_observe",
     "agent_replan",
+    "agent_replan_batch",
     "mocap_frame",
+    "replan_commit",
+    "replan_plans",
+    "replan_request",
 ]
 
 
@@ -225,9 +234,31 @@ def agent_observe(agent: AgentState, z, t_frame, new_frame, cfg: KinematicConfig
     return agent._replace(est=est)
 
 
-def agent_replan(agent: AgentState, q, t, models: Models, cfg: KinematicConfig) -> AgentState:
-    """The 10 Hz re-plan (see the module docstring); call it at the start of every period
-    of ``cfg.replan_period`` ticks, with the measured joints ``q`` (14,) at time ``t``."""
+class ReplanRequest(NamedTuple):
+    """Whether and from where one agent re-plans at a period's start (``replan_request``).
+
+    Attributes:
+      usable: () bool, the agent re-plans now (and adopts the result).
+      lost: () bool, it holds the box before the stroke and lost its intercept: the plan is
+        made with ``cfg.carry_planner`` from where the box is.
+      estimate: the target's ``TargetEstimate`` at the period's start.
+      q0: (14,) the planner's start configuration (the last release's, when usable).
+      start: (3,) where the robot's path to the release starts (m).
+      time: () the period's start (s).
+    """
+
+    usable: jax.Array
+    lost: jax.Array
+    estimate: E.TargetEstimate
+    q0: jax.Array
+    start: jax.Array
+    time: jax.Array
+
+
+def replan_request(agent: AgentState, q, t, models: Models, cfg: KinematicConfig
+                   ) -> ReplanRequest:
+    """The re-plan decision of one agent at the start of a period (see the module docstring),
+    with the measured joints ``q`` (14,) at time ``t``."""
     ctrl, rec, plan = agent.ctrl, agent.record, agent.plan
     dtype = rec.plan_time.dtype
     estimate = E.estimate(agent.est, t, cfg.estimator)
@@ -245,20 +276,115 @@ def agent_replan(agent: AgentState, q, t, models: Models, cfg: KinematicConfig) 
     warm = (plan.release.status != ReleaseStatus.BAD_START) & jnp.all(
         jnp.isfinite(plan.release.q)) & rec.ever_planned
     q0 = jnp.where(warm, plan.release.q, models.q_grasp)
+    # The robot's path starts at the pallet, or where the box is when it is held.
+    start = jnp.where(lost, dual_grasp_kinematics(models.robot, q).object_position,
+                      jnp.asarray(cfg.planner.pick_position, dtype))
+    return ReplanRequest(usable, lost, estimate, q0, start, jnp.asarray(t, dtype))
+
+
+def replan_plans(request: ReplanRequest, models: Models, cfg: KinematicConfig,
+                 carrying: bool) -> tuple[P.TossPlan, C.MotionPlan]:
+    """The plan and motion plan of a request, with ``cfg.carry_planner`` when ``carrying``
+    (static: the box held, its intercept lost), else ``cfg.planner``."""
+    planner = cfg.carry_planner if carrying else cfg.planner
+    new = _plan_from(models, request.estimate, request.q0, planner, cfg, request.start)
+    return new, C.motion_plan(models.robot, new, models.setup, cfg.controller)
+
+
+def replan_commit(agent: AgentState, request: ReplanRequest, plan: P.TossPlan,
+                  mplan: C.MotionPlan) -> AgentState:
+    """The agent with the new plans where its request is usable (its old ones elsewhere)."""
+    keep = request.usable
+
+    def pick(new, old):
+        return jax.tree.map(lambda a, b: jnp.where(keep, a, b), new, old)
+
+    rec = agent.record
+    record = rec._replace(ever_planned=rec.ever_planned | keep,
+                          plan_time=jnp.where(keep, request.time, rec.plan_time))
+    return agent._replace(plan=pick(plan, agent.plan), mplan=pick(mplan, agent.mplan),
+                          record=record)
+
+
+def _agent_replan_one(agent: AgentState, q, t, models: Models, cfg: KinematicConfig
+                      ) -> AgentState:
+    req = replan_request(agent, q, t, models, cfg)
 
     def replan(_):
-        # The robot's path starts at the pallet, or where the box is when it is held.
-        start = jnp.where(lost, dual_grasp_kinematics(models.robot, q).object_position,
-                          jnp.asarray(cfg.planner.pick_position, dtype))
-        new = jax.lax.cond(lost,
-                           lambda: _plan_from(models, estimate, q0, cfg.carry_planner, cfg, start),
-                           lambda: _plan_from(models, estimate, q0, cfg.planner, cfg, start))
-        return new, C.motion_plan(models.robot, new, models.setup, cfg.controller)
+        return jax.lax.cond(req.lost, lambda: replan_plans(req, models, cfg, True),
+                            lambda: replan_plans(req, models, cfg, False))
 
-    plan, mplan = jax.lax.cond(usable, replan, lambda _: (plan, agent.mplan), None)
-    record = rec._replace(ever_planned=rec.ever_planned | usable,
-                          plan_time=jnp.where(usable, t, rec.plan_time))
-    return agent._replace(plan=plan, mplan=mplan, record=record)
+    plan, mplan = jax.lax.cond(req.usable, replan, lambda _: (agent.plan, agent.mplan), None)
+    return replan_commit(agent, req, plan, mplan)
+
+
+@functools.lru_cache(maxsize=64)
+def _agent_replan_fn(cfg: KinematicConfig):
+    """``agent_replan`` of one configuration, with its batching rule (``custom_vmap``)."""
+
+    @jax.custom_batching.custom_vmap
+    def replan(agent, q, t, models):
+        return _agent_replan_one(agent, q, t, models, cfg)
+
+    @replan.def_vmap
+    def _batched(axis_size, in_batched, agent, q, t, models):
+        def whole(tree, batched):
+            return jax.tree.map(lambda a, b: a if b else jnp.broadcast_to(
+                a, (axis_size,) + jnp.shape(a)), tree, batched)
+
+        agent, q, t = (whole(a, b) for a, b in zip((agent, q, t), in_batched[:3],
+                                                   strict=True))
+        if any(jax.tree.leaves(in_batched[3])):  # batched models: member by member
+            out = jax.vmap(lambda a, q, t, m: _agent_replan_one(a, q, t, m, cfg))(
+                agent, q, t, whole(models, in_batched[3]))
+        else:
+            out = agent_replan_batch(agent, q, t, models, cfg)
+        return out, jax.tree.map(lambda _: True, out)
+
+    return replan
+
+
+def agent_replan(agent: AgentState, q, t, models: Models, cfg: KinematicConfig) -> AgentState:
+    """The 10 Hz re-plan (see the module docstring); call it at the start of every period
+    of ``cfg.replan_period`` ticks, with the measured joints ``q`` (14,) at time ``t``.
+
+    Single instance: the planner runs only when the agent re-plans (``lax.cond``). Under
+    ``jax.vmap`` (a batch of episodes in lock-step) the cond would become a select, and every
+    member would plan at every period; so ``agent_replan`` carries its own batching rule
+    (``jax.custom_batching.custom_vmap``): vmapped, it is ``agent_replan_batch``, which plans
+    (for the whole batch) only in periods where some member re-plans. The results are the
+    same member by member.
+    """
+    return _agent_replan_fn(cfg)(agent, q, t, models)
+
+
+def agent_replan_batch(agents: AgentState, q, t, models: Models, cfg: KinematicConfig
+                       ) -> AgentState:
+    """``agent_replan`` of a batch of agents at the same period's start (batch leading:
+    ``q`` (B, 14), ``t`` (B,)), equal to the single agent's re-plan member by member (it is
+    what ``jax.vmap(agent_replan)`` runs).
+
+    The conditions are reduced over the batch first: the planner runs (vmapped, for the
+    whole batch) only in periods where some member re-plans, and the carrying planner only
+    where some member carries the box with its intercept lost.
+    """
+    req = jax.vmap(lambda a, q, t: replan_request(a, q, t, models, cfg))(agents, q, t)
+
+    def plans(carrying):
+        return jax.vmap(lambda r: replan_plans(r, models, cfg, carrying))(req)
+
+    def mixed():
+        normal, carried = plans(False), plans(True)
+        return jax.tree.map(
+            lambda a, b: jnp.where(req.lost.reshape(req.lost.shape + (1,) * (a.ndim - 1)),
+                                   b, a), normal, carried)
+
+    def compute():
+        return jax.lax.cond(jnp.any(req.usable & req.lost), mixed, lambda: plans(False))
+
+    plan, mplan = jax.lax.cond(jnp.any(req.usable), compute,
+                               lambda: (agents.plan, agents.mplan))
+    return jax.vmap(replan_commit)(agents, req, plan, mplan)
 
 
 def agent_act(agent: AgentState, q, dq, t, models: Models, cfg: KinematicConfig):
