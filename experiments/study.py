@@ -9,6 +9,11 @@ launcher/``). A finished job is skipped on a re-run (``force=true`` runs it agai
 job fails the sweep and is named (``jaxtoss.studies.SweepGuard``). ``experiments/collect.py``
 gathers the run directories into ``docs/results.md``.
 
+Several processes of one job (a SLURM job of several tasks through the submitit launcher, or
+``JAXTOSS_COORDINATOR``, ``JAXTOSS_NUM_PROCESSES``, ``JAXTOSS_PROCESS_ID`` on one host) run
+one study together: ``jax.distributed`` is started, each process runs its slice of the
+episodes and writes its shard, and the last one merges them (``jaxtoss.studies.shards``).
+
 Exit status of a single run: 0 done, 1 the run failed, 2 an invalid setting or a study the
 backend cannot run (one line says which key, or what is missing).
 """
@@ -72,6 +77,15 @@ def _job_failed(hc, e: Exception) -> RuntimeError:
 
 @hydra.main(config_path="../configs", config_name="studies", version_base=None)
 def main(cfg: DictConfig) -> str:
+    # One of several processes of a job (SLURM tasks, or JAXTOSS_COORDINATOR and friends):
+    # jax.distributed first, then this process runs its shard of the study.
+    from jaxtoss import parallel
+
+    shard = None
+    if parallel.initialize_distributed():
+        import jax
+
+        shard = (jax.process_index(), jax.process_count())
     hc = HydraConfig.get()
     multirun = hc.mode == RunMode.MULTIRUN
     out = pathlib.Path(hc.runtime.output_dir)
@@ -100,7 +114,7 @@ def main(cfg: DictConfig) -> str:
             study, out, backend=str(cfg.backend), method=cfg.method, simulate=simulate,
             batch_size=None if cfg.batch_size is None else int(cfg.batch_size),
             force=bool(cfg.force), progress=lambda line: print(f"[{tag}] {line}", flush=True),
-            extra=extra)
+            extra=extra, shard=shard)
     except Exception as e:
         if multirun:
             raise _job_failed(hc, e) from e

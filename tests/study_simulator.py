@@ -29,9 +29,13 @@ def landing_errors(key, n: int) -> np.ndarray:
 
 def simulate(scenario, *, backend="kinematic", n_episodes=100, key=None, adaptation=True,
              config=None, models=None, n_trace=0, method=None, batch_size=None,
-             progress=None):
+             progress=None, keys=None):
     key = jax.random.key(0) if key is None else key
-    err = landing_errors(key, int(n_episodes))
+    if keys is None:
+        err = landing_errors(key, int(n_episodes))
+    else:  # the episodes' own keys (a shard of a study): the same draw per key
+        err = np.asarray(jax.vmap(lambda k: ERROR_STD * jax.random.normal(k, (2,)))(keys))
+        n_episodes = len(err)
     half = np.asarray(scenario.tray_size) / 2
     tray = np.all(np.abs(err) <= half, axis=-1)
     status = np.where(tray, int(EP.EpisodeStatus.OK), int(EP.EpisodeStatus.MISSED_TRAY))

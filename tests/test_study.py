@@ -24,7 +24,7 @@ import study_simulator as fake
 from hydra import compose, initialize_config_dir
 
 from jaxtoss import config, sim
-from jaxtoss.studies import collect, definitions, runner, sweep
+from jaxtoss.studies import collect, definitions, runner, shards, sweep
 from jaxtoss.studies.definitions import Study, StudyError
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -157,6 +157,80 @@ def test_run_study_writes_its_table_and_summary_and_skips_when_finished(tmp_path
     s = runner.read_summary(out)
     assert s["state"] == "failed" and s["previous"]["state"] == "finished"
     assert s["previous"]["seed"] == 4
+
+
+def test_a_study_split_over_processes_merges_to_the_single_process_run(tmp_path):
+    """Three shards (run out of order, as processes finish) merge into the single process's
+    episodes.csv and statistics: the same keys per episode, the rows in process order."""
+    study = Study(name="constant_speed", n_episodes=7, seed=3)
+    one = runner.run_study(study, tmp_path / "one", simulate=fake.simulate)
+    out = tmp_path / "split"
+    states = [runner.run_study(study, out, simulate=fake.simulate, shard=(i, 3))["state"]
+              for i in (2, 0, 1)]
+    assert states == ["shard_done", "shard_done", "finished"]
+    assert sorted(p.name for p in out.glob(shards.SHARD_GLOB)) == [
+        shards.shard_name(i, 3) for i in range(3)]
+    assert (out / runner.EPISODES_FILE).read_text() == \
+        (tmp_path / "one" / runner.EPISODES_FILE).read_text()
+    merged = runner.read_summary(out)
+    assert merged["shards"] == 3 and merged["state"] == "finished"
+    assert merged["summary"] == runner.read_summary(tmp_path / "one")["summary"]
+    assert merged["fingerprint"] == one["fingerprint"]
+    # Finished: any process of a re-run skips it.
+    assert runner.run_study(study, out, simulate=fake.simulate, shard=(1, 3))["skipped"]
+    # The last process died before merging: collect merges the complete shards.
+    late = tmp_path / "late"
+    for i in range(2):
+        runner.run_study(study, late, simulate=fake.simulate, shard=(i, 2))
+    (late / runner.EPISODES_FILE).unlink()
+    runner._write_json(late / runner.SUMMARY_FILE, {**merged, "state": "running"})
+    (row,) = collect.gather([late])
+    assert runner.read_summary(late)["state"] == "finished"
+    assert (late / runner.EPISODES_FILE).read_text() == \
+        (tmp_path / "one" / runner.EPISODES_FILE).read_text()
+    # A simulate without keys= cannot run a shard; shards of two process counts do not merge.
+    def no_keys(scenario, *, n_episodes=1, key=None, progress=None, **kw):
+        return fake.simulate(scenario, n_episodes=n_episodes, key=key)
+
+    with pytest.raises(StudyError, match="keys"):
+        runner.run_study(Study(name="constant_speed", n_episodes=4, seed=1), tmp_path / "nk",
+                         simulate=no_keys, shard=(0, 2))
+    bad = tmp_path / "bad"
+    runner.run_study(study, bad, simulate=fake.simulate, shard=(0, 2))
+    runner.run_study(study, bad, simulate=fake.simulate, shard=(0, 3), force=True)
+    with pytest.raises(ValueError, match="process counts"):
+        shards.merge_shards(bad)
+
+
+def test_two_processes_of_one_job_run_one_study_through_the_app(tmp_path):
+    """The multi-node path on one host: two processes of one jax.distributed job (as two
+    SLURM tasks would be) run the app on one study; the merged run equals one process's."""
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("localhost", 0))
+        port = sock.getsockname()[1]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT / "tests"),
+                                                        os.environ.get("PYTHONPATH", "")]),
+               JAX_PLATFORMS="cpu", JAXTOSS_COORDINATOR=f"localhost:{port}",
+               JAXTOSS_NUM_PROCESSES="2")
+    args = [sys.executable, str(APP), "+study=constant_speed", "study.n_episodes=9",
+            f"results_dir={tmp_path / 'job'}", "compilation_cache=null",
+            "simulator=study_simulator.simulate"]
+    procs = [subprocess.Popen(args, env=dict(env, JAXTOSS_PROCESS_ID=str(i)), cwd=tmp_path,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+             for i in range(2)]
+    outs = [p.communicate(timeout=300)[0] for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs
+    assert any("process 1 of 2" in o for o in outs), outs
+    (tmp_path / "single").mkdir()
+    single = run_app(["+study=constant_speed", "study.n_episodes=9"], tmp_path / "single")
+    assert single.returncode == 0, single.stderr
+    (job,) = (tmp_path / "job").rglob(runner.SUMMARY_FILE)
+    (ref,) = (tmp_path / "single").rglob(runner.SUMMARY_FILE)
+    assert json.loads(job.read_text())["shards"] == 2
+    assert (job.parent / runner.EPISODES_FILE).read_text() == \
+        (ref.parent / runner.EPISODES_FILE).read_text()
 
 
 def test_a_backend_simulate_rejects_is_a_clear_failure(tmp_path):

@@ -22,6 +22,7 @@ from collections.abc import Iterable, Sequence
 
 from jaxtoss.sim.episodes import wilson_interval
 from jaxtoss.studies import runner as R
+from jaxtoss.studies import shards as SH
 
 __all__ = ["COLUMNS", "EXPERIMENTS", "draw_figures", "gather", "paper_results", "pooled",
            "results_page", "write_table"]
@@ -111,7 +112,9 @@ def _row(record: dict, path: pathlib.Path) -> dict:
 def gather(paths: Iterable, *, include_failed: bool = True) -> list[dict]:
     """One row (``COLUMNS``) per study setting found below ``paths`` (run directories or
     folders above them): the newest run of each fingerprint; failed runs too unless
-    ``include_failed`` is False; sorted by study and setting."""
+    ``include_failed`` is False; sorted by study and setting. A run split over processes
+    whose shards are all there but not merged (its last process died first) is merged here
+    (``jaxtoss.studies.shards``)."""
     newest: dict[tuple, tuple[str, dict]] = {}
     for root in paths:
         root = pathlib.Path(root)
@@ -119,6 +122,12 @@ def gather(paths: Iterable, *, include_failed: bool = True) -> list[dict]:
             sorted(root.rglob(R.SUMMARY_FILE))
         for f in files:
             rec = R.read_summary(f.parent)
+            if rec and rec.get("state") == "running" and any(f.parent.glob(SH.SHARD_GLOB)):
+                # a job split over processes whose last one died before merging
+                try:
+                    rec = SH.merge_shards(f.parent) or rec
+                except ValueError:
+                    pass
             if not rec or rec.get("state") == "running" or "study" not in rec:
                 continue
             if rec.get("state") != "finished" and not include_failed:

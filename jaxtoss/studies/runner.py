@@ -41,12 +41,14 @@ from collections.abc import Callable
 import jax
 import numpy as np
 
+from jaxtoss import parallel
 from jaxtoss.learning.throwing_map import ThrowingMap
 from jaxtoss.planning.workspace import TossableWorkspace
 from jaxtoss.sim import episodes as EP
 from jaxtoss.sim import physics as PH
 from jaxtoss.sim import simulation
 from jaxtoss.studies import definitions as D
+from jaxtoss.studies import shards as SH
 
 __all__ = ["EPISODES_FILE", "SUMMARY_FILE", "coverage", "fingerprint", "host_description",
            "is_finished", "mark_failed", "read_summary", "run_study"]
@@ -183,7 +185,8 @@ def mark_failed(out_dir, error: str, extra: dict | None = None) -> None:
 def run_study(study: D.Study, out_dir, *, backend: str = "kinematic", method: str | None = None,
               batch_size: int | None = None, force: bool = False,
               simulate: Callable | None = None, models=None,
-              progress: Callable[[str], None] | None = None, extra: dict | None = None) -> dict:
+              progress: Callable[[str], None] | None = None, extra: dict | None = None,
+              shard: tuple[int, int] | None = None) -> dict:
     """Run ``study`` into ``out_dir`` (created), or skip it when it is finished there.
 
     Args:
@@ -197,9 +200,16 @@ def run_study(study: D.Study, out_dir, *, backend: str = "kinematic", method: st
       models: prepared ``Models`` for ``simulate`` (built by it when None).
       progress: called with one line at each step (start, each batch, the end).
       extra: JSON-friendly facts added to ``summary.json`` (the app's overrides, git state).
+      shard: ``(index, count)``: this process is one of ``count`` of a job that runs the
+        study together (``jaxtoss.studies.shards``): it runs the episodes
+        ``parallel.process_slice(n_episodes, index, count)`` with their single-process keys
+        and writes its shard; the last one to finish merges the shards into the run
+        directory's ``episodes.csv`` and ``summary.json``. None or a count of 1: the whole
+        study in this process.
 
     Returns:
-      The ``summary.json`` record, with ``skipped`` True when it was not run again.
+      The ``summary.json`` record, with ``skipped`` True when it was not run again (a shard's
+      own record, ``state: shard_done``, while other shards are missing).
 
     Raises:
       StudyError: the backend is not offered, or the study needs a capability ``simulate``
@@ -258,14 +268,37 @@ def run_study(study: D.Study, out_dir, *, backend: str = "kinematic", method: st
                                    "or mjx); the kinematic backend has none")
         elif "physics" in _parameters(simulate):
             kwargs["physics"] = setting.physics
-        say(f"{study.name}: {study.n_episodes} episodes on {backend} "
+        index, count = (0, 1) if shard is None else (int(shard[0]), int(shard[1]))
+        rows = parallel.process_slice(study.n_episodes, index, count)
+        if count > 1 and "keys" not in _parameters(simulate):
+            raise D.StudyError(f"shard: {simulator} takes no keys=, so a study cannot be "
+                               "split over processes with it")
+        if count > 1:
+            kwargs["keys"] = jax.random.split(jax.random.key(study.seed),
+                                              study.n_episodes)[rows]
+            say(f"{study.name}: process {index} of {count}: episodes {rows.start}-"
+                f"{rows.stop - 1}")
+        say(f"{study.name}: {rows.stop - rows.start} episodes on {backend} "
             f"({record['device']}), {setting.labels}")
         t0 = time.perf_counter()
-        episodes = simulate(setting.scenario, backend=backend, n_episodes=study.n_episodes,
+        episodes = simulate(setting.scenario, backend=backend,
+                            n_episodes=rows.stop - rows.start,
                             key=jax.random.key(study.seed), adaptation=setting.adaptation,
                             config=setting.kinematic, models=models, method=method,
                             batch_size=batch_size, progress=say, **kwargs)
         seconds = time.perf_counter() - t0
+        if count > 1:
+            SH.write_shard(out, index, count, episodes, {
+                "fingerprint": fp, "rows": [rows.start, rows.stop], "seconds": seconds,
+                "radii": list(study.radii), "confidence": study.confidence,
+                "summary_record": record})
+            merged = SH.merge_shards(out, count=count, fingerprint=fp)
+            if merged is None:
+                say(f"{study.name}: shard {index} of {count} written; the last process "
+                    "merges")
+                return {**record, "state": "shard_done", "skipped": False}
+            say(f"{study.name}: shard {index} of {count} written, all {count} merged")
+            return {**merged, "skipped": False}
         missing = D.missing_outputs(study, episodes)
         if missing:
             what = "; ".join(f"{k}: needs {v}" for k, v in missing.items())

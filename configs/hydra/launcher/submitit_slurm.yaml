@@ -1,6 +1,10 @@
 # A SLURM cluster: python experiments/study.py -m hydra/launcher=submitit_slurm
 #   hydra.launcher.partition=gpu hydra.launcher.gpus_per_node=1 hydra.launcher.timeout_min=60 ...
 # (pip install "jaxtoss[cluster]"; one job per setting, one GPU each, as an array job).
+# One study over several GPUs or nodes: hydra.launcher.nodes=N hydra.launcher.tasks_per_node=G
+#   hydra.launcher.gpus_per_node=G: one process per GPU, jax.distributed started from the
+#   job's environment; each process runs its slice of the episodes and writes its shard, the
+#   last one merges them (jaxtoss.studies.shards).
 _target_: hydra_plugins.hydra_submitit_launcher.submitit_launcher.SlurmLauncher
 submitit_folder: ${hydra.sweep.dir}/.submitit/%j
 partition: null               # the cluster's partition (sbatch --partition)
