@@ -278,6 +278,19 @@ def test_physics_factors_reach_the_physics_backend_and_the_kinematic_one_refuses
     # The default physics run on the kinematic backend (nothing to refuse).
     plain = composed("+study=sensitivity", "study.n_episodes=2")
     assert runner.run_study(plain, tmp_path / "plain", simulate=simulate)["state"] == "finished"
+    # A factor whose levels are names: the drag law.
+    drag = composed("+study=sensitivity", "study.factor=physics.drag", "study.level=1",
+                    "study.n_episodes=2")
+    setting = definitions.resolve(drag)
+    assert setting.physics.drag == "mujoco" and setting.labels["factor_value"] == "mujoco"
+    assert runner.run_study(drag, tmp_path / "drag", backend="mujoco",
+                            simulate=simulate)["state"] == "finished"
+    assert seen["physics"].drag == "mujoco"
+    with pytest.raises(StudyError, match="drag"):  # a name the setting refuses
+        definitions.resolve(Study(name="sensitivity", factors={"physics.drag": ["vacuum"]},
+                                  factor="physics.drag", level=0))
+    with pytest.raises(ValueError, match="numbers or names"):
+        Study(name="sensitivity", factors={"physics.drag": [None]})
 
 
 def test_an_object_the_shipped_models_do_not_cover_is_reported(tmp_path):

@@ -97,7 +97,8 @@ class Study:
       seed: ``jax.random.key(seed)`` gives the episodes' keys.
       radii: landing-error radii of the "within" fractions (m; the paper's 0.05, 0.10).
       confidence: level of every interval.
-      factors: dotted path inside the study -> its levels (one factor at a time).
+      factors: dotted path inside the study -> its levels (one factor at a time): numbers,
+        or names where the setting is a name (``physics.drag: [paper, mujoco]``).
       factor: the factor varied by this setting (a key of ``factors``); None: none.
       level: index of the level of ``factor`` (0-based).
       awaiting: factors of the experiment that the backends cannot vary yet, each with why
@@ -121,7 +122,7 @@ class Study:
     seed: int = 0
     radii: tuple[float, ...] = (0.05, 0.10)
     confidence: float = 0.95
-    factors: dict[str, list[float]] = dataclasses.field(default_factory=dict)
+    factors: dict[str, list[Any]] = dataclasses.field(default_factory=dict)
     factor: str | None = None
     level: int = 0
     awaiting: dict[str, str] = dataclasses.field(default_factory=dict)
@@ -160,6 +161,10 @@ class Study:
         for path, levels in self.factors.items():
             if not levels:
                 raise ValueError(f"factors.{path}: expected at least one level")
+            bad = [v for v in levels if isinstance(v, bool)
+                   or not isinstance(v, int | float | str)]
+            if bad:
+                raise ValueError(f"factors.{path}: levels are numbers or names, got {bad!r}")
         if self.factor is not None:
             if self.factor not in self.factors:
                 raise ValueError(f"factor: expected one of {sorted(self.factors)}, got "
