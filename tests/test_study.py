@@ -391,9 +391,11 @@ def test_submitit_local_2x2_sweep_collects_skips_and_fails_loudly(tmp_path):
                  "study.seed=5", "study.n_episodes=2,0"], tmp_path)
     assert p.returncode != 0
     assert "study.n_episodes=0" in p.stderr and "n_episodes" in p.stderr
-    # Under 2 minutes of CPU for every process it started (4 jobs, 3 sweeps, collect): the
-    # wall time on the shared dev machine depends on its load (4.5 min at load 13, 34 s CPU).
-    assert _children_cpu() - cpu0 < 120
+    # The jobs ran the test simulator, not the episode program: under 200 s of CPU for every
+    # process it started (4 jobs, 3 sweeps, collect; 34 s measured on a quiet machine, over
+    # 120 s once at load 6, where JAX's threads spin), while the real program's compilation
+    # alone takes 60-90 s a job (over 240 s for the 4).
+    assert _children_cpu() - cpu0 < 200
 
 
 # --------------------------------------------------------------------------------------------
