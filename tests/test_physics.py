@@ -167,6 +167,22 @@ def test_mujoco_episode_rests_in_tray(episode):
     assert np.sqrt(np.mean(err ** 2)) < 0.05
 
 
+def test_mujoco_fluid_drag_episode_lands_and_differs_from_the_paper_law(models, episode):
+    """``drag="mujoco"`` (MuJoCo's inertia-box fluid on every body, the scene's implicitfast
+    integrator): the episode does not diverge (with the Euler integrator every one did,
+    within 0.04 s), the box lands in the tray, and its flight is not the paper law's (the
+    planner's), so it lands elsewhere than the default episode from the same release."""
+    base, _ = episode
+    cfg = PH.PhysicsConfig(drag="mujoco")
+    plant = PM.MujocoPlant(SCENARIO, cfg, models.setup.box_position)
+    assert plant.model.opt.density > 0
+    assert plant.model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    ep, _ = PM.run_episode(plant, models, jax.random.key(0))
+    assert int(ep.status) == EpisodeStatus.OK and bool(ep.in_tray)
+    assert np.linalg.norm(ep.landing_error) < 0.04
+    assert np.linalg.norm(ep.landing_gap) > 1e-4  # the exact flight (Eq. 8) is not its law
+
+
 # ---- perturbations (PhysicsConfig.perturb): the draws, then their effect on an episode ------
 
 def test_perturbation_draws():

@@ -12,9 +12,10 @@ written into ``xfrc_applied`` before the step (explicit in the velocity: its err
 scene's air density 0. ``drag="mujoco"`` instead switches MuJoCo's own fluid model on
 (``opt.density`` = 1.2 kg/m^3, the inertia-box model: per axis of the body's inertia frame
 ``F_i = -1/2 rho A_i |v_i| v_i``; it acts on every body, the arms' links too): a model
-mismatch against the planner (mjx-notes: 84 mm on a diagonal throw of this box). MJX rejects
-``implicitfast`` with a fluid, so that option runs the ``Euler`` integrator (implicit in the
-joint damping). ``drag="none"``: vacuum.
+mismatch against the planner (mjx-notes: 84 mm on a diagonal throw of this box). MuJoCo C
+keeps the scene's ``implicitfast`` integrator with it; MJX rejects ``implicitfast`` with a
+fluid, so there it runs ``RK4`` (``Euler``, explicit in the joint damping, made every episode
+diverge within 0.04 s). ``drag="none"``: vacuum.
 
 References:
   M. Bombile, A. Billard, Eq. 6-8.

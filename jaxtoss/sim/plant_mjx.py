@@ -44,7 +44,7 @@ class MjxPlant:
 
         self.scenario, self.cfg = scenario, cfg
         model = SC.physics_model(scenario, contacts=cfg.contacts, drag=cfg.drag,
-                                 box_position=box_position)
+                                 box_position=box_position, fluid_integrator="RK4")
         self.model = model
         self.ids = SC.scene_ids(model)
         h = float(model.opt.timestep)

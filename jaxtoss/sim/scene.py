@@ -32,7 +32,8 @@ with the scenario's box (size, mass) and tray start, and with the options of the
   ``"full"``: the scene's own bits (links and pads touch the box; the table, floor and
   belt too).
 * **Drag** (``drag``): ``"paper"`` and ``"none"`` keep air density 0 (the plant applies Eq. 7,
-  ``jaxtoss.sim.drag``); ``"mujoco"`` sets MuJoCo's fluid (density 1.2, Euler integrator).
+  ``jaxtoss.sim.drag``); ``"mujoco"`` sets MuJoCo's fluid (density 1.2; the integrator stays
+  ``implicitfast`` on MuJoCo C, ``RK4`` on MJX, which refuses ``implicitfast`` with a fluid).
 
 The scene's tray is 0.30 m across the belt and 0.40 m along it, on a slide along the world y
 axis: a ``Scenario`` with another tray size or belt direction raises ``ValueError``.
@@ -116,12 +117,15 @@ def _check_scenario(scenario: S.Scenario):
 
 
 def physics_model(scenario: S.Scenario, *, contacts: str = "minimal", drag: str = "paper",
-                  box_position=None, left: str = DEFAULT_LEFT, right: str = DEFAULT_RIGHT):
+                  box_position=None, left: str = DEFAULT_LEFT, right: str = DEFAULT_RIGHT,
+                  fluid_integrator: str = "implicitfast"):
     """The ``mujoco.MjModel`` of the episodes of ``scenario`` (module docstring).
 
     ``box_position`` (3,): where the box's centre rests at the start (the controller's pick
     position, ``ControllerSetup.box_position``): the pallet is moved under it (its top at the
-    box's bottom); the scene file's place when None.
+    box's bottom); the scene file's place when None. ``fluid_integrator``: the integrator
+    with ``drag="mujoco"`` (MuJoCo C keeps the scene's ``implicitfast``; MJX, which refuses
+    ``implicitfast`` with a fluid, takes ``"RK4"``).
 
     Raises:
       ValueError: an unknown option, or a scenario the scene cannot hold.
@@ -159,7 +163,8 @@ def physics_model(scenario: S.Scenario, *, contacts: str = "minimal", drag: str 
     if drag == "mujoco":
         opt = next(root.iter("option"))
         opt.set("density", repr(DR.AIR_DENSITY))
-        opt.set("integrator", "Euler")
+        # Not Euler: its explicit joint damping made every episode diverge within 0.04 s.
+        opt.set("integrator", fluid_integrator)
     xml = ET.tostring(root, encoding="unicode")
     assets = {f"{m}.xml": asset_path(f"{m}.xml").read_bytes() for m in {left, right}}
     model = mujoco.MjModel.from_xml_string(xml, assets=assets)
