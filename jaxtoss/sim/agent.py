@@ -243,7 +243,7 @@ class ReplanRequest(NamedTuple):
         made with ``cfg.carry_planner`` from where the box is.
       estimate: the target's ``TargetEstimate`` at the period's start.
       q0: (14,) the planner's start configuration (the last release's, when usable).
-      start: (3,) where the robot's path to the release starts (m).
+      q: (14,) the measured joints (where the held box is, when ``lost``).
       time: () the period's start (s).
     """
 
@@ -251,7 +251,7 @@ class ReplanRequest(NamedTuple):
     lost: jax.Array
     estimate: E.TargetEstimate
     q0: jax.Array
-    start: jax.Array
+    q: jax.Array
     time: jax.Array
 
 
@@ -276,10 +276,7 @@ def replan_request(agent: AgentState, q, t, models: Models, cfg: KinematicConfig
     warm = (plan.release.status != ReleaseStatus.BAD_START) & jnp.all(
         jnp.isfinite(plan.release.q)) & rec.ever_planned
     q0 = jnp.where(warm, plan.release.q, models.q_grasp)
-    # The robot's path starts at the pallet, or where the box is when it is held.
-    start = jnp.where(lost, dual_grasp_kinematics(models.robot, q).object_position,
-                      jnp.asarray(cfg.planner.pick_position, dtype))
-    return ReplanRequest(usable, lost, estimate, q0, start, jnp.asarray(t, dtype))
+    return ReplanRequest(usable, lost, estimate, q0, q, jnp.asarray(t, dtype))
 
 
 def replan_plans(request: ReplanRequest, models: Models, cfg: KinematicConfig,
@@ -287,7 +284,11 @@ def replan_plans(request: ReplanRequest, models: Models, cfg: KinematicConfig,
     """The plan and motion plan of a request, with ``cfg.carry_planner`` when ``carrying``
     (static: the box held, its intercept lost), else ``cfg.planner``."""
     planner = cfg.carry_planner if carrying else cfg.planner
-    new = _plan_from(models, request.estimate, request.q0, planner, cfg, request.start)
+    # The robot's path starts at the pallet, or where the box is when it is held.
+    start = jnp.where(request.lost,
+                      dual_grasp_kinematics(models.robot, request.q).object_position,
+                      jnp.asarray(cfg.planner.pick_position, request.q0.dtype))
+    new = _plan_from(models, request.estimate, request.q0, planner, cfg, start)
     return new, C.motion_plan(models.robot, new, models.setup, cfg.controller)
 
 
