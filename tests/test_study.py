@@ -90,6 +90,35 @@ def test_every_study_config_composes_and_resolves():
     assert s.scenario.object.size == (0.18, 0.19, 0.18)
 
 
+def test_a_named_factor_sets_every_one_of_its_paths():
+    # The planner's choices are made twice (the standby planner and the carrying one): a
+    # named factor sets both, so no episode runs half with one level and half with the other.
+    default = definitions.resolve(composed("+study=sensitivity"))
+    assert default.kinematic.planner.backend == "jax"
+    s = definitions.resolve(composed("+study=sensitivity", "study.factor=qp_backend",
+                                     "study.level=1"))
+    assert s.kinematic.planner.backend == s.kinematic.carry_planner.backend == "clarabel"
+    assert s.labels["factor"] == "qp_backend" and s.labels["factor_value"] == "clarabel"
+    # Nothing else moved: the carrying planner keeps its own settings (faster path estimate).
+    assert s.kinematic.carry_planner.motion == default.kinematic.carry_planner.motion
+    assert s.kinematic.carry_planner.motion != s.kinematic.planner.motion
+    s = definitions.resolve(composed("+study=sensitivity", "study.factor=map_refine",
+                                     "study.level=0"))
+    assert s.kinematic.planner.release.polish_iterations == 0
+    assert s.kinematic.carry_planner.release.polish_iterations == 0
+    assert default.kinematic.planner.release.polish_iterations == 2
+    with pytest.raises(ValueError, match="factor_paths"):
+        Study(factors={"a": [1]}, factor_paths={"b": ["scenario.tray_width"]})
+    with pytest.raises(ValueError, match="factor_paths.a"):
+        Study(factors={"a": [1]}, factor_paths={"a": []})
+    with pytest.raises(StudyError, match="kinematic.planner.bakend"):
+        definitions.resolve(Study(factors={"a": ["jax"]}, factor="a",
+                                  factor_paths={"a": ["kinematic.planner.bakend"]}))
+    with pytest.raises(StudyError, match="backend"):
+        definitions.resolve(Study(factors={"a": ["cvxpy"]}, factor="a",
+                                  factor_paths={"a": ["kinematic.planner.backend"]}))
+
+
 def test_bad_settings_are_named():
     with pytest.raises(ValueError, match="level"):
         composed("+study=sensitivity", "study.level=4")

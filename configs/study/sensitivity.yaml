@@ -9,6 +9,9 @@
 #     study.level=0,1,2,3
 #   python experiments/study.py -m +study=sensitivity backend=mujoco \
 #     study.factor=physics.drag study.level=0,1,2
+# and the planner's own choices (any backend; each sets both planners, factor_paths):
+#   python experiments/study.py -m +study=sensitivity \
+#     study.factor=map_refine,qp_backend study.level=0,1
 defaults:
   - schema
   - _self_
@@ -23,8 +26,14 @@ factors:
   physics.perturb.mass: [0.0, 0.05, 0.1, 0.2]                # half-range of the mass factor
   physics.perturb.release_jitter: [0.0, 0.0025, 0.005, 0.01] # s, half-range of the release
   physics.drag: [paper, mujoco, none]  # the drag law: Eq. 7 as a force, MuJoCo's fluid, none
+  # The planner (both of the agent's planners, through factor_paths):
+  map_refine: [0, 2]         # Gauss-Newton steps of the release on the exact landing error
+                             # (0: the throwing map's velocity as it is, Eq. 9; 2: the default)
+  qp_backend: [jax, clarabel]  # the release QPs: the pure-JAX interior point, or Clarabel
+                               # (a host callback from inside the jitted episode)
+factor_paths:
+  map_refine: [kinematic.planner.release.polish_iterations,
+               kinematic.carry_planner.release.polish_iterations]
+  qp_backend: [kinematic.planner.backend, kinematic.carry_planner.backend]
 factor: scenario.measurement_noise
 level: 1
-awaiting:
-  map_refine: needs a throwing map shipped without refine (only the refined map is shipped)
-  qp_backend: the episode runs inside jit, where only the jax QP runs (clarabel is a host call)

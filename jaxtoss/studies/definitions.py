@@ -12,7 +12,10 @@ Hydra sweep names them directly (``-m study.target_speed=0.1,0.2,0.3``):
 * ``object``: a key of ``jaxtoss.flight.OBJECTS`` replacing ``scenario.object`` when set;
 * ``factor`` / ``level``: one factor at a time (the sensitivity study): ``factors`` maps a
   dotted path inside the study (``scenario.measurement_noise``) to its levels, and the
-  setting takes level number ``level`` of factor ``factor``.
+  setting takes level number ``level`` of factor ``factor``. A factor that is one choice set
+  in several places (the QP backend of both planners) has a name of its own in ``factors``
+  and its dotted paths in ``factor_paths`` (``qp_backend: [kinematic.planner.backend,
+  kinematic.carry_planner.backend]``); the level is set at each of them.
 
 ``resolve(study)`` applies them and returns the ``Setting`` an episode batch runs with. What a
 study needs beyond the kinematic backend is declared in ``requires`` (``CAPABILITIES``) and
@@ -99,6 +102,8 @@ class Study:
       confidence: level of every interval.
       factors: dotted path inside the study -> its levels (one factor at a time): numbers,
         or names where the setting is a name (``physics.drag: [paper, mujoco]``).
+      factor_paths: a named factor of ``factors`` -> the dotted paths its level is set at
+        (one choice made in several places); a factor not named here is its own path.
       factor: the factor varied by this setting (a key of ``factors``); None: none.
       level: index of the level of ``factor`` (0-based).
       awaiting: factors of the experiment that the backends cannot vary yet, each with why
@@ -123,6 +128,7 @@ class Study:
     radii: tuple[float, ...] = (0.05, 0.10)
     confidence: float = 0.95
     factors: dict[str, list[Any]] = dataclasses.field(default_factory=dict)
+    factor_paths: dict[str, list[str]] = dataclasses.field(default_factory=dict)
     factor: str | None = None
     level: int = 0
     awaiting: dict[str, str] = dataclasses.field(default_factory=dict)
@@ -165,6 +171,12 @@ class Study:
                    or not isinstance(v, int | float | str)]
             if bad:
                 raise ValueError(f"factors.{path}: levels are numbers or names, got {bad!r}")
+        for name, paths in self.factor_paths.items():
+            if name not in self.factors:
+                raise ValueError(f"factor_paths: {name!r} is not a factor (factors: "
+                                 f"{sorted(self.factors)})")
+            if not paths or not all(isinstance(p, str) and p for p in paths):
+                raise ValueError(f"factor_paths.{name}: expected dotted paths, got {paths!r}")
         if self.factor is not None:
             if self.factor not in self.factors:
                 raise ValueError(f"factor: expected one of {sorted(self.factors)}, got "
@@ -233,7 +245,9 @@ def resolve(study: Study) -> Setting:
     factor_value = None
     if study.factor is not None:
         factor_value = study.factors[study.factor][study.level]
-        s = _replace_path(study, study.factor, factor_value, study.factor)
+        for path in study.factor_paths.get(study.factor, [study.factor]):
+            s = _replace_path(s, path, factor_value, f"{study.factor} ({path})"
+                              if path != study.factor else path)
     scenario = s.scenario
     if s.object is not None:
         scenario = dataclasses.replace(scenario, object=OBJECTS[s.object])
