@@ -343,6 +343,75 @@ def test_outlier_burst_is_not_taken_for_a_jump():
     assert np.abs(np.asarray(e.position)[-30:] - x[-30:]).max() <= 0.002
 
 
+
+# --------------------------------------------------------------------------------------------
+# The measurement noise, measured (jaxtoss.motion.noise).
+
+
+def _numpy_noise_std(times, z, window, max_gap):
+    """Reference: median of the normalized second divided differences of the last triples."""
+    e2 = []
+    for k in range(2, len(times)):
+        h1, h2 = times[k - 1] - times[k - 2], times[k] - times[k - 1]
+        if max(h1, h2) > max_gap:
+            continue
+        w = 2 * np.array([1 / (h1 * (h1 + h2)), -1 / (h1 * h2), 1 / (h2 * (h1 + h2))])
+        e2.append((w @ z[k - 2:k + 1] / np.linalg.norm(w)) ** 2)
+    e2 = np.concatenate(e2[-window:])
+    return np.sqrt(np.sort(e2)[(len(e2) - 1) // 2] / 0.454936423119572)
+
+
+@pytest.mark.parametrize("std", [0.005, 0.02])
+def test_a_noisier_tracker_than_assumed_is_measured_and_followed(std):
+    # 5 and 20 mm of noise against the assumed 1 mm: the fixed-noise filter gates out almost
+    # every frame and goes STALE; the measured noise keeps the target (velocity within 3 times
+    # the Cramer-Rao bound of a 1 s line fit at the true noise).
+    t, x = _line(N, [0.0, -0.3, 0.0])
+    z = np.asarray(_noisy(jax.random.key(11), x.astype(np.float32), std))
+    tt = jnp.asarray(t, jnp.float32)
+    fixed = dataclasses.replace(CFG, adapt_noise=False)
+    e0, s0 = _track(tt, jnp.asarray(z), fixed, return_state=True)
+    assert int(e0.status[-1]) == EstimatorStatus.STALE and int(s0.rejected) > N // 2
+    e, state = _track(tt, jnp.asarray(z), CFG, return_state=True)
+    assert np.all(np.asarray(e.status[int(RATE):]) == EstimatorStatus.OK)
+    assert int(state.rejected) <= 0.05 * N
+    measured = float(est.noise_std(state, CFG))
+    ref = _numpy_noise_std(t, z.astype(float), CFG.noise_window, 3.0 / RATE)
+    np.testing.assert_allclose(measured, ref, rtol=1e-5)
+    assert 0.7 * std <= measured <= 1.3 * std  # the median of 60 triples: ~10% spread
+    bound = 3 * _crlb_velocity(int(RATE), std=std)
+    assert np.abs(np.asarray(e.velocity[-1]) - [0.0, -0.3, 0.0]).max() <= bound
+
+
+def test_measured_noise_on_irregular_frames_equals_numpy():
+    times, x = _irregular_track()
+    rng = np.random.default_rng(5)
+    z = x + 0.004 * rng.normal(size=x.shape)  # 4 mm on top of the track's 1 mm
+    drop = rng.random(len(times)) < 0.05      # and missing frames (gaps of 2-3 periods)
+    valid = ~drop
+    _, state = _track(jnp.asarray(times), jnp.asarray(z, jnp.float32), CFG,
+                      jnp.asarray(valid), return_state=True)
+    ref = _numpy_noise_std(times[valid], z[valid], CFG.noise_window, 3.0 / RATE)
+    np.testing.assert_allclose(float(est.noise_std(state, CFG)), ref, rtol=1e-4)
+
+
+def test_the_assumed_noise_stays_at_the_assumed_level_with_outliers_and_a_jump():
+    # At the assumed 1 mm, with 2% outliers of 5 cm (each spoils the three triples that
+    # contain it) and a 10 cm jump of the tray, the dead band keeps the fixed-noise filter
+    # exactly (the same estimates as adapt_noise=False).
+    t, x, _ = _piecewise(N, 1.5, 0.3, 0.3, jump=0.1)
+    z = np.asarray(_noisy(jax.random.key(12), x.astype(np.float32))).copy()
+    rng = np.random.default_rng(3)
+    bad = rng.random(N) < 0.02
+    z[bad] += 0.05 * rng.normal(size=(int(bad.sum()), 3)).astype(np.float32)
+    tt, zz = jnp.asarray(t, jnp.float32), jnp.asarray(z)
+    e, state = _track(tt, zz, CFG, return_state=True)
+    e0 = _track(tt, zz, dataclasses.replace(CFG, adapt_noise=False))
+    assert float(est.noise_std(state, CFG)) == pytest.approx(CFG.noise_std)
+    np.testing.assert_array_equal(np.asarray(e.position), np.asarray(e0.position))
+    np.testing.assert_array_equal(np.asarray(e.status), np.asarray(e0.status))
+
+
 def _piecewise(n, t_switch, v0, v1, jump=0.0):
     """Tray along -y: speed v0 until t_switch, then v1 (m/s), displaced by ``jump`` (m)."""
     t = np.arange(n) / RATE
@@ -550,6 +619,12 @@ def test_config_and_shapes_validated():
     hash(CFG)
     with pytest.raises(ValueError, match="noise_std"):
         EstimatorConfig(noise_std=0.0)
+    with pytest.raises(ValueError, match="noise_ratio"):
+        EstimatorConfig(noise_ratio=0.5)
+    with pytest.raises(ValueError, match="noise_window"):
+        EstimatorConfig(noise_window=2)
+    with pytest.raises(ValueError, match="adapt_noise"):
+        EstimatorConfig(adapt_noise="yes")
     with pytest.raises(ValueError, match="sg_window"):
         EstimatorConfig(sg_window=3, sg_order=3)
     with pytest.raises(ValueError, match="reacquire_frames"):

@@ -1,17 +1,17 @@
 """Stage 5, motion generation (problem P3, Sec. 6): the controller that executes a toss plan.
 
 Modules, one concept each, in dependency order: ``savgol`` (the Savitzky-Golay window fit),
-``kalman`` (the target's constant-velocity Kalman filter), ``estimator_state`` (the
-estimator's pytrees), ``estimation`` (the target estimator, 120 Hz frames), ``rotations``
-(SO(3) maps and the orientation DS), ``ds_config`` (the DS gains), ``toss_ds`` (the toss DS
-through the release state), ``ds`` (the coordinated task-space DS of Eq. 31: reach, grab,
-retract; re-exports the toss DS), ``adaptation`` (beta of Eq. 38-39, alpha of Eq. 40-41),
-``ik`` (the differential-IK QP with joint limits and the grasp equality), ``stroke`` (the
-toss stroke that ends in the planned release state), ``controller`` (phases and statuses at
-200 Hz). Imports only earlier stages.
+``kalman`` (the target's constant-velocity Kalman filter), ``noise`` (the measurement noise
+measured from the frames), ``estimator_state`` (the estimator's pytrees), ``estimation`` (the
+target estimator, 120 Hz frames), ``rotations`` (SO(3) maps and the orientation DS),
+``ds_config`` (the DS gains), ``toss_ds`` (the toss DS through the release state), ``ds`` (the
+coordinated task-space DS of Eq. 31: reach, grab, retract; re-exports the toss DS),
+``adaptation`` (beta of Eq. 38-39, alpha of Eq. 40-41), ``ik`` (the differential-IK QP with
+joint limits and the grasp equality), ``stroke`` (the toss stroke that ends in the planned
+release state), ``controller`` (phases and statuses at 200 Hz). Imports only earlier stages.
 """
 
-from jaxtoss.motion import savgol, kalman, estimator_state, estimation  # noqa: I001 (order)
+from jaxtoss.motion import savgol, kalman, noise, estimator_state, estimation  # noqa: I001 (order)
 from jaxtoss.motion import rotations, ds_config, toss_ds, ds  # noqa: I001 (stage order)
 from jaxtoss.motion import adaptation, ik, stroke  # noqa: I001 (stage order)
 from jaxtoss.motion import controller
@@ -58,6 +58,7 @@ __all__ = [
     "init_controller",
     "kalman",
     "motion_plan",
+    "noise",
     "rotations",
     "savgol",
     "stroke",

@@ -99,6 +99,7 @@ from jaxtoss._checks import check_array, is_traced
 from jaxtoss._precision import highest_precision
 from jaxtoss.motion.estimator_state import _C, COUNTERS, EstimatorState, TargetEstimate
 from jaxtoss.motion.kalman import _kf_update, _pack, _predict, _reacquire
+from jaxtoss.motion.noise import measured_variance, normalized_second_difference
 from jaxtoss.motion.savgol import _savgol_fit, savgol_fit
 
 __all__ = [
@@ -110,6 +111,7 @@ __all__ = [
     "estimate",
     "filter_track",
     "init",
+    "noise_std",
     "savgol_fit",
     "update",
     "window_fit",
@@ -166,6 +168,14 @@ class EstimatorConfig:
       max_consecutive_misses: after this many consecutive frames without a used one (missing,
         non-finite or gated out), or this many frame periods ``1 / rate`` without one, the
         estimate is STALE.
+      adapt_noise: measure the noise from the frames (``jaxtoss.motion.noise``) and use it
+        where it exceeds ``noise_ratio * noise_std^2``; ``noise_std`` is then the least noise
+        assumed. False: ``noise_std`` always (a tracker noisier than it is gated out).
+      noise_window: frames whose second differences measure the noise (60: 0.5 s).
+      noise_ratio: the dead band of the measured noise variance over ``noise_std^2`` (3: a
+        tracker up to 1.7 times noisier than assumed keeps the fixed filter, which gates
+        about 13% of its frames there; the median of 60 triples spreads by ~10%, and
+        outliers lift it, so a narrower band would switch at the assumed noise).
     """
 
     rate: float = 120.0
@@ -179,6 +189,9 @@ class EstimatorConfig:
     average_window: float = 0.5
     warmup_frames: int = 10
     max_consecutive_misses: int = 30
+    adapt_noise: bool = True
+    noise_window: int = 60
+    noise_ratio: float = 3.0
 
     def __post_init__(self):
         def positive(name, allow_inf=False):
@@ -189,9 +202,14 @@ class EstimatorConfig:
         for name in ("rate", "noise_std", "process_noise", "initial_velocity_std",
                      "average_window"):
             positive(name)
+        if not isinstance(self.adapt_noise, bool):
+            raise ValueError(f"adapt_noise: expected a bool, got {self.adapt_noise!r}")
+        if not (isinstance(self.noise_ratio, (int, float)) and math.isfinite(self.noise_ratio)
+                and self.noise_ratio >= 1):
+            raise ValueError(f"noise_ratio: expected a number >= 1, got {self.noise_ratio!r}")
         positive("gate", allow_inf=True)
         for name in ("sg_window", "sg_order", "reacquire_frames", "warmup_frames",
-                     "max_consecutive_misses"):
+                     "max_consecutive_misses", "noise_window"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool):
                 raise ValueError(f"{name}: expected an int, got {v!r}")
@@ -204,6 +222,8 @@ class EstimatorConfig:
             raise ValueError(f"reacquire_frames: expected >= 3, got {self.reacquire_frames}")
         if self.warmup_frames < 1:
             raise ValueError(f"warmup_frames: expected >= 1, got {self.warmup_frames}")
+        if self.noise_window < 3:
+            raise ValueError(f"noise_window: expected >= 3, got {self.noise_window}")
         if self.max_consecutive_misses < 1:
             raise ValueError("max_consecutive_misses: expected >= 1, got "
                              f"{self.max_consecutive_misses}")
@@ -212,6 +232,11 @@ class EstimatorConfig:
     def buffer_length(self) -> int:
         """Frames kept in the ring buffer: the SG window and the re-acquisition frames."""
         return max(self.sg_window, self.reacquire_frames)
+
+    @property
+    def noise_buffer_length(self) -> int:
+        """Second differences kept for the noise (1 when the noise is not measured)."""
+        return self.noise_window if self.adapt_noise else 1
 
     @property
     def speed_buffer_length(self) -> int:
@@ -247,21 +272,41 @@ def _empty_state(config: EstimatorConfig, time, dtype) -> EstimatorState:
                          jnp.asarray(-jnp.inf, dtype)]),
         speeds=jnp.zeros((n_speed, 3), dtype),
         counters=counters,
+        noise=jnp.full((config.noise_buffer_length, 3), jnp.inf, dtype),
     )
+
+
+def _noise_variance(noise, config: EstimatorConfig):
+    """The measurement-noise variance in use (``jaxtoss.motion.noise``)."""
+    r = jnp.asarray(config.noise_std ** 2, noise.dtype)
+    if not config.adapt_noise:
+        return r
+    return measured_variance(noise, r, config.noise_ratio, 3 * min(20, config.noise_window))
 
 
 @highest_precision
 def _update(state: EstimatorState, measurement, time, valid, config: EstimatorConfig):
     dtype = state.mean.dtype
     i32 = jnp.int32
-    r = config.noise_std ** 2
     q = config.process_noise
     n_re = config.reacquire_frames
     z = jnp.asarray(measurement, dtype)
     t = jnp.asarray(time, dtype)
     finite = (jnp.asarray(valid, bool) & jnp.all(jnp.isfinite(z)) & jnp.isfinite(t)
               & (t > state.last_frame_time))
+    t_frame = t
     t = jnp.where(finite, t, state.update_time)
+
+    # The noise: this frame's second difference with the two finite frames before it (the
+    # buffer holds them once three have passed), then the variance in use.
+    noise = state.noise
+    if config.adapt_noise:
+        last3 = jnp.concatenate([state.frames[-2:],
+                                 jnp.concatenate([t_frame[None], z])[None].astype(dtype)])
+        e, ok = normalized_second_difference(last3, 3.0 / config.rate)
+        ok = ok & finite & (state.used + state.rejected >= 2)
+        noise = _shift_in(noise, e * e, ok)
+    r = _noise_variance(noise, config)
 
     mean_p, cov_p = _predict(state.mean, state.covariance, t - state.update_time, q)
     z = jnp.where(finite, z, mean_p[:3])  # nothing non-finite goes further
@@ -326,6 +371,7 @@ def _update(state: EstimatorState, measurement, time, valid, config: EstimatorCo
                          jnp.where(finite, t, state.last_frame_time)]),
         speeds=_shift_in(state.speeds, jnp.stack([t, speed, jnp.ones((), dtype)]), push_speed),
         counters=counters,
+        noise=noise,
     )
 
 
@@ -509,6 +555,26 @@ def estimate(state: EstimatorState, time, config: EstimatorConfig) -> TargetEsti
     _check_config(config)
     _check_shape("time", time, ())
     return _estimate_jit(state, time, config=config)
+
+
+def noise_std(state: EstimatorState, config: EstimatorConfig):
+    """The measurement noise the filter uses now, standard deviation per axis (m).
+
+    ``config.noise_std`` until the frames show more (``adapt_noise``: the median of the
+    normalized second differences of the last ``noise_window`` frame triples, above the dead
+    band ``noise_ratio``; ``jaxtoss.motion.noise``).
+
+    Args:
+      state: ``EstimatorState``.
+      config: ``EstimatorConfig`` (static under jit).
+
+    Returns:
+      () noise standard deviation (m).
+
+    Single instance; batch with ``jax.vmap``.
+    """
+    _check_config(config)
+    return jnp.sqrt(_noise_variance(state.noise, config))
 
 
 def window_fit(state: EstimatorState, config: EstimatorConfig):

@@ -1,8 +1,9 @@
 """The target estimator's pytrees: its state between frames and the estimate it gives.
 
-``EstimatorState`` (7 arrays: the ring buffer of frames, the Kalman mean and per-axis
+``EstimatorState`` (8 arrays: the ring buffer of frames, the Kalman mean and per-axis
 covariance of ``jaxtoss.motion.kalman``, the clock, the speeds behind the average speed
-``v_bar^t`` of Eq. 37, and the counters in the order of ``COUNTERS``) and ``TargetEstimate``
+``v_bar^t`` of Eq. 37, the counters in the order of ``COUNTERS``, and the squared second
+differences behind the measured noise of ``jaxtoss.motion.noise``) and ``TargetEstimate``
 (position, velocity, ``v_bar^t`` and covariance of Eq. 36-37 at a query time, with its
 ``EstimatorStatus`` code). The estimator that fills them is ``jaxtoss.motion.estimation``.
 
@@ -26,7 +27,7 @@ _C = {name: i for i, name in enumerate(COUNTERS)}
 
 
 class EstimatorState(NamedTuple):
-    """The estimator between two frames (a pytree of 7 arrays; one target).
+    """The estimator between two frames (a pytree of 8 arrays; one target).
 
     Few leaves, because a jitted call pays for each one; the properties name their parts.
 
@@ -52,6 +53,9 @@ class EstimatorState(NamedTuple):
         consistent gated frames); ``frames_since_start`` (used since the (re)start);
         ``consecutive_misses`` (frames since the last used one); ``consecutive_rejections``
         (gated frames since the last used one).
+      noise: (W, 3) squared normalized second differences of the last ``W =
+        config.noise_buffer_length`` frame triples, per axis (``inf`` in empty slots): the
+        measured noise of ``jaxtoss.motion.noise``.
     """
 
     frames: jax.Array
@@ -61,6 +65,7 @@ class EstimatorState(NamedTuple):
     clock: jax.Array
     speeds: jax.Array
     counters: jax.Array
+    noise: jax.Array
 
     @property
     def frame_times(self):

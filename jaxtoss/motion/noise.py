@@ -1,0 +1,89 @@
+"""The motion capture's measurement noise, measured from the frames themselves.
+
+The target estimator's Kalman filter and its outlier gate assume a noise ``noise_std`` per
+axis (``EstimatorConfig``). A tracker noisier than assumed breaks both: at 5 mm of real noise
+against 1 mm assumed, the normalized innovation of a typical frame is about 75 against the
+gate's 16.3, so nearly every frame is gated out, the re-acquisition's line fit is refused for
+the same reason, and the estimate stays STALE: no plan is ever made (the sensitivity study's
+``scenario.measurement_noise = 0.005`` row, before this module). So the estimator measures the
+noise it sees, without a model of the target's motion, and never assumes less than
+``noise_std``.
+
+The measurement. Three consecutive frames at times ``t1 < t2 < t3`` (spacings ``h1``, ``h2``)
+give the second divided difference ``w . z`` with ``w = 2 (1 / (h1 (h1 + h2)), -1 / (h1
+h2), 1 / (h2 (h1 + h2)))``. It is zero for any straight-line motion, so on a belt it is noise
+plus ``a`` (the acceleration: under 1 m/s^2 for the paper's perturbation, 0.03 mm at 120 Hz).
+Normalized, ``e = w . z / |w|`` has the variance ``sigma^2`` of one frame's noise per axis,
+for any spacing. The squares ``e^2`` of the last ``noise_window`` triples (all finite frames,
+used by the filter or gated out, so the estimate does not depend on the gate it sets) and
+three axes are kept, and the noise variance is their median over the median of chi-square
+with one degree of freedom (0.4549). A median, because an outlier frame or a jump of the tray
+spoils the three triples that contain it, and must not raise the noise for the next half
+second. Triples across a gap longer than ``max_gap`` (missing frames: the acceleration term
+grows with the square of the spacing) are not counted.
+
+The variance in use (``measured_variance``): ``noise_std^2`` while fewer than
+``min_samples`` squares are kept or while the measured variance stays under ``ratio`` times
+it (a dead band, 3 by default: at the assumed noise the filter is exactly the fixed-noise
+filter of ``jaxtoss.motion.kalman``), else the measured variance. The band must hold the
+median's spread and what outliers add to it: over 60 triples the measured standard deviation
+spreads by about 10% (25% seen on one draw), and a fraction ``p`` of outlier frames spoils
+about ``3 p`` of the triples (2% of frames: the median rises by about 10%).
+
+References:
+  M. Bombile, A. Billard, Sec. 7 (sensing: Savitzky-Golay and a Kalman filter on motion
+  capture). R. K. Mehra, "On the identification of variances and adaptive Kalman
+  filtering", IEEE TAC 15 (1970) (adaptive estimation of the measurement noise).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+__all__ = ["CHI2_1_MEDIAN", "measured_variance", "normalized_second_difference"]
+
+#: Median of the chi-square distribution with one degree of freedom.
+CHI2_1_MEDIAN = 0.454936423119572
+
+
+def normalized_second_difference(frames, max_gap):
+    """``(e (3,), ok ())``: the normalized second difference of the last three frames.
+
+    Args:
+      frames: (L, 4) time and position of the buffered frames, oldest first (L >= 3); the
+        last three are used.
+      max_gap: largest spacing (s) of a counted triple.
+
+    Returns:
+      ``e``, the per-axis second divided difference over its weights' norm (variance: one
+      frame's noise variance), and ``ok``: the spacings are positive and at most ``max_gap``.
+    """
+    t, z = frames[-3:, 0], frames[-3:, 1:]
+    h1, h2 = t[1] - t[0], t[2] - t[1]
+    ok = (h1 > 0) & (h2 > 0) & (jnp.maximum(h1, h2) <= max_gap)
+    h1s, h2s = jnp.where(ok, h1, 1.0), jnp.where(ok, h2, 1.0)
+    w = jnp.stack([1.0 / (h1s * (h1s + h2s)), -1.0 / (h1s * h2s), 1.0 / (h2s * (h1s + h2s))])
+    e = (w @ z) / jnp.sqrt(jnp.sum(w * w))
+    return jnp.where(ok, e, 0.0), ok
+
+
+def measured_variance(samples, floor, ratio, min_samples):
+    """The measurement-noise variance in use, per axis, from the kept squares.
+
+    Args:
+      samples: (W, 3) squares ``e^2`` of the last triples (``inf`` in empty slots).
+      floor: the assumed variance ``noise_std^2``.
+      ratio: the dead band: the measured variance replaces ``floor`` only above ``ratio *
+        floor``.
+      min_samples: least number of kept squares for a measurement.
+
+    Returns:
+      () the variance (m^2), ``floor`` or the measured one.
+    """
+    flat = samples.reshape(-1)
+    n = jnp.sum(jnp.isfinite(flat))
+    ordered = jnp.sort(flat)  # the empty slots (inf) last
+    median = ordered[jnp.maximum((n - 1) // 2, 0)]
+    var = median / CHI2_1_MEDIAN
+    use = (n >= min_samples) & (var > ratio * floor)
+    return jnp.where(use, var, floor).astype(samples.dtype)
