@@ -161,6 +161,8 @@ def test_mujoco_episode_rests_in_tray(episode):
     np.testing.assert_allclose(ep.release_velocity, ep.planned_release_velocity, atol=0.03)
     # the simulated landing equals the exact flight model's from the actual release
     assert np.linalg.norm(ep.landing_gap) < 0.01
+    # the weld held the box in the hand (its compliance: measured 0.5 mm)
+    assert 0 <= float(ep.grasp_slip) < 0.002
     assert np.isfinite(ep.energy) and ep.energy > 0 and np.isfinite(ep.impact_speed)
     # tracking: the measured joint velocities follow the commands
     err = np.abs(tr["dq"][1:] - tr["dq_command"][:-1])
@@ -182,6 +184,48 @@ def test_mujoco_fluid_drag_episode_lands_and_differs_from_the_paper_law(models, 
     assert np.linalg.norm(ep.landing_error) < 0.04
     assert np.linalg.norm(ep.landing_gap) > 1e-4  # the exact flight (Eq. 8) is not its law
 
+
+
+def test_contact_grasp_holds_the_box_through_the_toss(models):
+    """``grasp="contact"``: no weld; the pads squeeze the box and friction holds it from the
+    pallet to the release (MuJoCo C only). The box stays in the hand within 2 cm (measured
+    8 mm) and leaves it at the planned release state within 1 cm and 0.15 m/s (measured 7 mm,
+    0.10 m/s). What follows is not asserted: the released box moves at 0.6 m/s along the
+    grasp axis, towards the right pad, and the retracting right pad catches it 40 ms later
+    (docs/simulation.md)."""
+    cfg = PH.PhysicsConfig(grasp="contact")
+    plant = PM.MujocoPlant(SCENARIO, cfg, models.setup.box_position)
+    assert plant.ids.grip_geom >= 0
+    assert plant.model.geom_contype[plant.ids.grip_geom] == 4  # pads only: not the tray
+    ep, tr = PM.run_episode(plant, models, jax.random.key(0), trace=True)
+    assert np.isfinite(ep.release_time)
+    assert float(ep.grasp_slip) < 0.02
+    assert np.linalg.norm(ep.release_position - ep.planned_release_position) < 0.01
+    np.testing.assert_allclose(ep.release_velocity, ep.planned_release_velocity, atol=0.15)
+    # both pads touched the box from the grasp (the tick after it: the squeeze starts at the
+    # grasp's tick) until the release, and neither right after it
+    grasp_tick = int(np.argmax(tr["phase"] >= 3))
+    held = (np.arange(len(tr["time"])) > grasp_tick) & (tr["time"] < float(ep.release_time) - 0.01)
+    assert held.sum() > 100 and np.all(tr["pad_contacts"][held])
+    assert not np.any(tr["pad_contacts"][np.searchsorted(tr["time"], float(ep.release_time))])
+    # without the squeeze the box is not held: it slips out of the hand
+    weak = PM.MujocoPlant(SCENARIO, PH.PhysicsConfig(grasp="contact", squeeze_force=1.0),
+                          models.setup.box_position)
+    ep_weak, _ = PM.run_episode(weak, models, jax.random.key(0))
+    assert not float(ep_weak.grasp_slip) < 0.02
+
+
+def test_contact_grasp_settings_are_checked():
+    with pytest.raises(ValueError, match="grasp"):
+        PH.PhysicsConfig(grasp="glue")
+    with pytest.raises(ValueError, match="squeeze_force"):
+        PH.PhysicsConfig(grasp="contact", squeeze_force=-1.0)
+    with pytest.raises(ValueError, match="grasp"):
+        SC.physics_model(SCENARIO, grasp="magnet")
+    from jaxtoss.sim import plant_mjx as PX
+
+    with pytest.raises(ValueError, match="weld only"):
+        PX.MjxPlant(SCENARIO, PH.PhysicsConfig(grasp="contact"), (0.45, 0.0, 0.35), None)
 
 # ---- perturbations (PhysicsConfig.perturb): the draws, then their effect on an episode ------
 

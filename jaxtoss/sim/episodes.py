@@ -155,6 +155,9 @@ class Episodes(NamedTuple):
         the cycle (standby to standby; J).
       sim_time: (E,) the simulated time of the episode, to its end (s; for the simulators'
         step rates).
+      grasp_slip: (E,) how far the box moved in the left pad's frame between the grasp and
+        the release (m): the weld's compliance, or the contact grasp's slip
+        (``PhysicsConfig.grasp``); inf without a release.
     """
 
     status: jax.Array
@@ -175,10 +178,12 @@ class Episodes(NamedTuple):
     landing_gap: jax.Array | None = None
     energy: jax.Array | None = None
     sim_time: jax.Array | None = None
+    grasp_slip: jax.Array | None = None
 
 
 #: The fields only the physics backends fill (None on the kinematic one).
-PHYSICS_FIELDS = ("rests_in_tray", "impact_speed", "landing_gap", "energy", "sim_time")
+PHYSICS_FIELDS = ("rests_in_tray", "impact_speed", "landing_gap", "energy", "sim_time",
+                  "grasp_slip")
 
 
 def in_tray(landing_error, tray_size, box_size=None) -> jax.Array:
@@ -398,8 +403,8 @@ def summarize(episodes: Episodes, *, radii: Sequence[float] = (0.05, 0.10),
       and ``direction_error_deg``, all as absolute values, each over the episodes where it
       exists (``ReleaseAccuracy``)); with the physics fields (else None):
       ``rests_in_tray`` (``count``, ``fraction``, ``ci``), ``impact_speed``, ``landing_gap``
-      (distribution of its norm), ``energy`` and ``sim_time`` (distributions over the
-      episodes where they are finite); ``confidence``.
+      (distribution of its norm), ``energy``, ``sim_time`` and ``grasp_slip``
+      (distributions over the episodes where they are finite); ``confidence``.
 
     Raises:
       ValueError: no episodes, bad shapes, or a confidence outside (0, 1).
@@ -450,7 +455,7 @@ def summarize(episodes: Episodes, *, radii: Sequence[float] = (0.05, 0.10),
         gap_ok = np.all(np.isfinite(gap), axis=-1)
         physics["landing_gap"] = _distribution(np.linalg.norm(gap[gap_ok], axis=-1),
                                                confidence)
-        for name in ("impact_speed", "energy", "sim_time"):
+        for name in ("impact_speed", "energy", "sim_time", "grasp_slip"):
             if getattr(episodes, name) is None:
                 continue
             x = np.asarray(getattr(episodes, name), dtype=float).ravel()

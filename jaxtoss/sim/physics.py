@@ -16,6 +16,15 @@ An episode in rigid-body physics runs the same agent as the kinematic plant
    drag on the free box (``jaxtoss.sim.drag``), the step, and the bookkeeping (``Monitor``):
    the physical release state, the landing, Eq. 42's energy, divergence.
 
+**The contact grasp** (``PhysicsConfig.grasp="contact"``, MuJoCo C only): instead of the weld,
+from the grasp tick the pads press on the box's grip geom (``jaxtoss.sim.scene``) with
+``squeeze_force`` each, a joint torque ``J_L^T f - J_R^T f`` (``f`` along the line between the
+pads) added to the tracking law's; friction holds the box. At the release the squeeze turns
+into the same force pulling the pads apart for ``open_time`` (the velocity command still holds
+the grasp width), and the box is released at the first step it touches neither pad. Both
+grasps record how far the box moved in the left pad's frame from the grasp to the release
+(``Monitor.grasp_slip``, ``Episodes.grasp_slip``).
+
 **Contacts of the box** are on from the apex of its flight (``Monitor.solid``; before, its geom
 is out of reach: ``jaxtoss.sim.scene.GHOST_OFFSET``): the planner's releases put the box low
 over the belt, above the intercept, with its bottom below the tray's rims (e.g. centre at
@@ -188,6 +197,11 @@ class PhysicsConfig:
       max_penetration: a contact deeper than this is a diverged simulation (m).
       max_flight: a released box not landed after this long ends the episode (s).
       perturb: ``Perturbations`` (all off by default).
+      grasp: ``"weld"`` (the grasp equality, both plants) or ``"contact"`` (MuJoCo C only:
+        the pads squeeze the box and friction holds it; module docstring).
+      squeeze_force: the contact grasp's squeeze, per pad, along the line between the pads
+        (N); at the release the same force pulls the pads apart for ``open_time`` (s), so
+        that the velocity command's grasp width does not close them on the box again.
     """
 
     agent: AG.KinematicConfig = AG.KinematicConfig()
@@ -201,6 +215,9 @@ class PhysicsConfig:
     max_penetration: float = 0.05
     max_flight: float = 3.0
     perturb: Perturbations = Perturbations()
+    grasp: str = "weld"
+    squeeze_force: float = 150.0
+    open_time: float = 0.15
 
     def __post_init__(self):
         if not isinstance(self.agent, AG.KinematicConfig):
@@ -215,8 +232,10 @@ class PhysicsConfig:
         if not isinstance(self.perturb, Perturbations):
             raise ValueError(f"perturb: expected Perturbations, got "
                              f"{type(self.perturb).__name__}")
+        if self.grasp not in SC.GRASPS:
+            raise ValueError(f"grasp: expected one of {SC.GRASPS}, got {self.grasp!r}")
         for name in ("belt_gain", "settle_time", "rest_speed", "rest_height_tol",
-                     "max_penetration", "max_flight"):
+                     "max_penetration", "max_flight", "squeeze_force", "open_time"):
             _positive(name, getattr(self, name))
 
     def compiled_part(self) -> PhysicsConfig:
@@ -246,7 +265,9 @@ class Monitor(NamedTuple):
     """The plant's record of the physics (() or (3,) arrays; times in s, inf: never).
 
     Attributes:
-      welded: the weld is on; released: the box was let go at the controller's release.
+      welded: the box is held: the weld is on (or, with the contact grasp, the pads squeeze
+        it or are letting it go); released: the box left the hand after the controller's
+        release.
       release_time, release_position, release_velocity: the box's state then.
       landed: the box landed (``landing_*``: its centre, time, the tray then).
       landing_time, landing_position, tray_at_landing: see the module docstring.
@@ -254,6 +275,8 @@ class Monitor(NamedTuple):
       energy: Eq. 42 so far (J).
       diverged: a non-finite state or a too deep contact was seen.
       solid: the box's geom takes part in contacts (from the apex of its flight on).
+      grasp_slip: how far the box moved in the left pad's frame from the grasp to the release
+        (m; inf before a release).
     """
 
     welded: object
@@ -269,6 +292,7 @@ class Monitor(NamedTuple):
     energy: object
     diverged: object
     solid: object
+    grasp_slip: object
 
 
 def monitor_init(dtype, xp=jnp) -> Monitor:
@@ -277,7 +301,7 @@ def monitor_init(dtype, xp=jnp) -> Monitor:
     inf3 = xp.full((3,), math.inf, dtype)
     false = xp.asarray(False)
     return Monitor(false, false, inf, inf3, inf3, false, inf, inf3, inf3, inf,
-                   xp.asarray(0.0, dtype), false, false)
+                   xp.asarray(0.0, dtype), false, false, inf)
 
 
 def monitor_step(mon: Monitor, t1, h, box0, vel0, box1, vel1, tray1, tray_vel1, touching,
@@ -364,4 +388,5 @@ def finish(scenario: S.Scenario, models: AG.Models, cfg: PhysicsConfig, agent: A
         jnp.where(r.released, r.planned_velocity, inf),
         jnp.where(rel_ok, mon.release_time, inf), jnp.where(landed, mon.landing_time, inf),
         cycle, None, rests, jnp.where(landed, mon.impact_speed, inf), gap, energy,
-        agent.tick.astype(dtype) * scenario.control_dt)
+        agent.tick.astype(dtype) * scenario.control_dt,
+        jnp.where(rel_ok, mon.grasp_slip, inf).astype(dtype))

@@ -42,6 +42,9 @@ class MjxPlant:
         import mujoco
         from mujoco import mjx
 
+        if cfg.grasp != "weld":
+            raise ValueError(f"grasp: the MJX plant holds the box by the weld only, got "
+                             f"{cfg.grasp!r} (the contact grasp runs on backend='mujoco')")
         self.scenario, self.cfg = scenario, cfg
         model = SC.physics_model(scenario, contacts=cfg.contacts, drag=cfg.drag,
                                  box_position=box_position, fluid_integrator="RK4")
@@ -107,7 +110,12 @@ def _episode(plant_static, mx, d0, models: AG.Models, key, fault_tick,
         i = k * n_sub + j
         # The weld lets go at the release step (the box's state now is the release state).
         let_go = mon.welded & (i >= release_at)
+        rel_now = SC.weld_relpose(d.xpos[ids.tool_body], d.xmat[ids.tool_body].reshape(3, 3),
+                                  d.xquat[ids.tool_body], d.xpos[ids.box_body],
+                                  d.xquat[ids.box_body])
+        slip = jnp.sqrt(jnp.sum((rel_now[:3] - eq[ids.weld, 3:6]) ** 2)).astype(dtype)
         mon = mon._replace(
+            grasp_slip=jnp.where(let_go, slip, mon.grasp_slip),
             welded=mon.welded & ~let_go, released=mon.released | let_go,
             release_time=jnp.where(let_go, i.astype(dtype) * h, mon.release_time),
             release_position=jnp.where(let_go, d.qpos[bq:bq + 3].astype(dtype),

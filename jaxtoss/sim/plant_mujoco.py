@@ -174,7 +174,7 @@ class MujocoPlant:
     def __init__(self, scenario: S.Scenario, cfg: PH.PhysicsConfig, box_position):
         self.scenario, self.cfg = scenario, cfg
         self.model = SC.physics_model(scenario, contacts=cfg.contacts, drag=cfg.drag,
-                                      box_position=box_position)
+                                      box_position=box_position, grasp=cfg.grasp)
         self.ids = SC.scene_ids(self.model)
         h = float(self.model.opt.timestep)
         n_sub = scenario.control_dt / h
@@ -204,7 +204,10 @@ def run_episode(plant: MujocoPlant, models: AG.Models, key, trace: bool = False,
     ``fault_tick``: a test hook for the divergence path: at that control tick the box's
     velocity is set to NaN (-1: never), as in ``plant_mjx.run_batch``.
     ``trace`` (when asked): dict of per-tick numpy arrays ``time``, ``q``, ``dq``,
-    ``dq_command``, ``object_position``, ``object_velocity``, ``target_position``, ``phase``.
+    ``dq_command``, ``object_position``, ``object_velocity``, ``target_position``, ``phase``,
+    ``box_in_tool`` (the box's centre in the left tool's frame: the grasp's slip),
+    ``pad_distance`` (between the pads' centres), ``pad_contacts`` ((2,) bool: the contact
+    grasp's grip touches the left, the right pad).
     """
     import mujoco
 
@@ -264,8 +267,45 @@ def run_episode(plant: MujocoPlant, models: AG.Models, key, trace: bool = False,
     cmd_released = False
     phase = int(C.Phase.STANDBY)
     tray_geoms = np.asarray(ids.tray_geoms)
+    # The contact grasp (PhysicsConfig.grasp): the pads squeeze the box from the grasp to the
+    # release; the box is released when it no longer touches either pad.
+    contact_grasp = cfg.grasp == "contact"
+    squeezing, letting_go, opening_until = False, False, -1
+    open_steps = int(round(cfg.open_time / h))
+    pads = np.asarray(ids.pad_geoms)
+    jac_l, jac_r = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+    grip_rel = np.zeros(3)  # the box in the left tool's frame at the grasp
+
+    def box_in_tool():
+        return SC.weld_relpose(d.xpos[ids.tool_body], d.xmat[ids.tool_body].reshape(3, 3),
+                               d.xquat[ids.tool_body], d.xpos[ids.box_body],
+                               d.xquat[ids.box_body], np)
+
+    def squeeze():
+        """(14,) the joint torques of the pads pressing on the box along the line between
+        them (``squeeze_force`` each, inward)."""
+        p_l, p_r = d.geom_xpos[pads[0]], d.geom_xpos[pads[1]]
+        u = p_r - p_l
+        u = u / max(float(np.linalg.norm(u)), 1e-9)
+        mujoco.mj_jac(m, d, jac_l, None, p_l, ids.pad_bodies[0])
+        mujoco.mj_jac(m, d, jac_r, None, p_r, ids.pad_bodies[1])
+        f = cfg.squeeze_force * u
+        return jac_l[:, arm_v].T @ f - jac_r[:, arm_v].T @ f
+
+    def pad_contacts():
+        """(2,) bool: the box's grip geom touches the left, the right pad."""
+        nc = d.ncon
+        if not nc or ids.grip_geom < 0:
+            return np.zeros(2, bool)
+        geom = d.contact.geom[:nc]
+        grip = (geom == ids.grip_geom).any(axis=1) & (d.contact.dist[:nc] < 0)
+        return np.array([bool(np.any(grip & (geom == p).any(axis=1))) for p in pads])
+
+    def touches_pads():
+        return bool(pad_contacts().any())
     tr = {k: [] for k in ("time", "q", "dq", "dq_command", "object_position", "object_velocity",
-                          "target_position", "phase")}
+                          "target_position", "phase", "box_in_tool", "pad_distance",
+                          "pad_contacts")}
 
     def tray_now():
         return (np.array([x0, qpos[tq], z0]), np.array([0.0, qvel[tv], 0.0]))
@@ -290,13 +330,20 @@ def run_episode(plant: MujocoPlant, models: AG.Models, key, trace: bool = False,
                             ("phase", phase), ("dq_command", dq_cmd),
                             ("object_position", qpos[bq:bq + 3].copy()),
                             ("object_velocity", qvel[bv:bv + 3].copy()),
-                            ("target_position", tray_now()[0])):
+                            ("target_position", tray_now()[0]),
+                            ("box_in_tool", box_in_tool()[:3]),
+                            ("pad_distance", float(np.linalg.norm(d.geom_xpos[pads[1]]
+                                                                  - d.geom_xpos[pads[0]]))),
+                            ("pad_contacts", pad_contacts())):
                 tr[name].append(v)
         if grasped and not mon.welded and not mon.released:
-            m.eq_data[ids.weld, 3:10] = SC.weld_relpose(
-                d.xpos[ids.tool_body], d.xmat[ids.tool_body].reshape(3, 3),
-                d.xquat[ids.tool_body], d.xpos[ids.box_body], d.xquat[ids.box_body], np)
-            d.eq_active[ids.weld] = 1
+            rel = box_in_tool()
+            grip_rel = rel[:3].copy()
+            if contact_grasp:
+                squeezing = True
+            else:
+                m.eq_data[ids.weld, 3:10] = rel
+                d.eq_active[ids.weld] = 1
             d.eq_active[ids.pallet_weld] = 0
             mon = mon._replace(welded=np.True_)
         if k == fault_tick:
@@ -309,17 +356,31 @@ def run_episode(plant: MujocoPlant, models: AG.Models, key, trace: bool = False,
         for j in range(n_sub):
             i = k * n_sub + j
             if mon.welded and i >= release_at:  # the weld lets go (the box state now)
-                d.eq_active[ids.weld] = 0
+                if contact_grasp:  # the hands open; the box leaves when it is free
+                    squeezing, letting_go, opening_until = False, True, i + open_steps
+                else:
+                    d.eq_active[ids.weld] = 0
+                    mon = mon._replace(
+                        welded=np.False_, released=np.True_, release_time=i * h,
+                        release_position=qpos[bq:bq + 3].copy(),
+                        release_velocity=qvel[bv:bv + 3].copy(),
+                        grasp_slip=float(np.linalg.norm(box_in_tool()[:3] - grip_rel)))
+                release_at = never
+            if letting_go and not touches_pads():
+                letting_go = False
                 mon = mon._replace(welded=np.False_, released=np.True_, release_time=i * h,
                                    release_position=qpos[bq:bq + 3].copy(),
-                                   release_velocity=qvel[bv:bv + 3].copy())
-                release_at = never
+                                   release_velocity=qvel[bv:bv + 3].copy(),
+                                   grasp_slip=float(np.linalg.norm(box_in_tool()[:3]
+                                                                   - grip_rel)))
             mujoco.mj_fullM(m, d, full_m)
             mass = mass_view if mass_view is not None else full_m[np.ix_(arm_v, arm_v)]
             qn, dqn = qpos[arm_q], qvel[arm_v]
             tau, q_ref = TR.tracking_torque(mass, qfrc_bias[arm_v] - qfrc_passive[arm_v], qn,
                                             dqn, q_ref, dq_prev, dq_cmd, j / n_sub, dt, effort,
                                             cfg.tracking, np)
+            if squeezing or i < opening_until:  # the pads press on the box, or pull apart
+                tau = np.clip(tau + (squeeze() if squeezing else -squeeze()), -effort, effort)
             if noise.shape[0]:
                 tau = np.clip(tau + noise[i], -effort, effort)
             power = float(np.abs(dqn) @ np.abs(tau))
@@ -360,8 +421,9 @@ def run_episode(plant: MujocoPlant, models: AG.Models, key, trace: bool = False,
                 break
         if mon.diverged:
             break
-        if mon.welded and not grasped and release_at == never:  # put back (a retreat)
-            d.eq_active[ids.weld] = 0
+        if mon.welded and not grasped and release_at == never and not letting_go:
+            d.eq_active[ids.weld] = 0  # put back (a retreat)
+            squeezing = False
             mon = mon._replace(welded=np.False_)
         dq_prev = dq_cmd
     mon = mon._replace(energy=energy)

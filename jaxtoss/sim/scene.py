@@ -13,6 +13,9 @@ with the scenario's box (size, mass) and tray start, and with the options of the
   with ``eq_data[3:6]`` the box's position in the tool frame and ``eq_data[6:10]`` its relative
   quaternion, measured at that moment (so switching it on does not move the box: mjx-notes,
   325 mm without), and off at the release.
+  The **contact grasp** (``grasp="contact"``, MuJoCo C): no weld; a grip geom ``box_grip``
+  (the box's size, no mass, collision bits 4/4) touches the pads and nothing else, so the
+  pads' friction (1.5) holds the box while its own geom stays out of reach (below).
 * **Pallet**: until the grasp the box is held in place by a second weld, ``pallet`` (box to
   the world at its start pose), switched off when the grasp weld goes on. Why not contact
   with the pallet: the controller's transport starts by turning the held box (its grasp
@@ -56,13 +59,18 @@ from jaxtoss.robot.scene import scene_xml
 from jaxtoss.sim import drag as DR
 from jaxtoss.sim import scenario as S
 
-__all__ = ["CONTACTS", "SceneIds", "physics_model", "scene_ids", "weld_relpose"]
+__all__ = ["CONTACTS", "GRASPS", "SceneIds", "physics_model", "scene_ids", "weld_relpose"]
 
 CONTACTS = ("minimal", "full")
 #: The scene's tray (across the belt, along it) (m) and belt axis: fixed by the MJCF.
 SCENE_TRAY_SIZE = (0.30, 0.40)
 #: Geoms that touch nothing under ``contacts="minimal"``.
 _MINIMAL_OFF = ("floor", "table", "belt", "pallet")
+#: The grasps of the box: the weld equality, or the pads' contacts (friction).
+GRASPS = ("weld", "contact")
+#: The contact grasp's collision bits of the box's grip geom: it touches the pads (contype 4)
+#: and nothing else (not the tray, the links, or the box's own geom).
+_GRIP_BITS = ("4", "4")
 #: Tray geoms (the landing surface and its rims).
 TRAY_GEOMS = ("tray_floor", "tray_rim_px", "tray_rim_nx", "tray_rim_py", "tray_rim_ny")
 _TOL = 1e-9
@@ -82,6 +90,8 @@ class SceneIds:
       box_body, box_geom, tool_body: ids; box_qpos, box_dof: first address of the free joint.
       tray_qpos, tray_dof: the slide's addresses; tray_geoms: the tray's geoms.
       weld: the grasp equality's id; pallet_weld: the pallet's (box to world).
+      grip_geom: the contact grasp's grip geom (-1 with the weld); pad_geoms: (2,) the
+        pads, left then right; pad_bodies: (2,) their bodies (the tools).
       box_mass: the box's mass (kg); tray_origin: (3,) the tray body's frame at slide 0.
     """
 
@@ -100,6 +110,9 @@ class SceneIds:
     tray_geoms: tuple
     weld: int
     pallet_weld: int
+    grip_geom: int
+    pad_geoms: tuple
+    pad_bodies: tuple
     box_mass: float
     tray_origin: tuple
 
@@ -118,14 +131,17 @@ def _check_scenario(scenario: S.Scenario):
 
 def physics_model(scenario: S.Scenario, *, contacts: str = "minimal", drag: str = "paper",
                   box_position=None, left: str = DEFAULT_LEFT, right: str = DEFAULT_RIGHT,
-                  fluid_integrator: str = "implicitfast"):
+                  fluid_integrator: str = "implicitfast", grasp: str = "weld"):
     """The ``mujoco.MjModel`` of the episodes of ``scenario`` (module docstring).
 
     ``box_position`` (3,): where the box's centre rests at the start (the controller's pick
     position, ``ControllerSetup.box_position``): the pallet is moved under it (its top at the
     box's bottom); the scene file's place when None. ``fluid_integrator``: the integrator
     with ``drag="mujoco"`` (MuJoCo C keeps the scene's ``implicitfast``; MJX, which refuses
-    ``implicitfast`` with a fluid, takes ``"RK4"``).
+    ``implicitfast`` with a fluid, takes ``"RK4"``). ``grasp``: ``"weld"`` (the grasp
+    equality) or ``"contact"`` (a grip geom ``box_grip`` of the box's size and no mass, which
+    touches the pads and nothing else, so that the pads' friction can hold the box while its
+    own geom stays out of reach until the apex; the pads keep their contacts in both modes).
 
     Raises:
       ValueError: an unknown option, or a scenario the scene cannot hold.
@@ -137,6 +153,8 @@ def physics_model(scenario: S.Scenario, *, contacts: str = "minimal", drag: str 
         raise ValueError(f"contacts: expected one of {CONTACTS}, got {contacts!r}")
     if drag not in DR.DRAG_MODELS:
         raise ValueError(f"drag: expected one of {DR.DRAG_MODELS}, got {drag!r}")
+    if grasp not in GRASPS:
+        raise ValueError(f"grasp: expected one of {GRASPS}, got {grasp!r}")
     obj = scenario.object
     root = ET.fromstring(scene_xml(left, right, box_size=obj.size, box_mass=obj.mass))
     tray = next(b for b in root.iter("body") if b.get("name") == "tray")
@@ -160,6 +178,13 @@ def physics_model(scenario: S.Scenario, *, contacts: str = "minimal", drag: str 
                 g.set("conaffinity", "0")
             if g.get("name") == "box":
                 g.set("conaffinity", "1")
+    if grasp == "contact":
+        box_body = next(b for b in root.iter("body") if b.get("name") == "box")
+        box_geom = next(g for g in box_body.iter("geom") if g.get("name") == "box")
+        ET.SubElement(box_body, "geom", name="box_grip", type="box", size=box_geom.get("size"),
+                      mass="0", contype=_GRIP_BITS[0], conaffinity=_GRIP_BITS[1],
+                      friction=box_geom.get("friction") or "1 0.005 0.0001",
+                      solref=box_geom.get("solref") or "0.02 1", rgba="0 0 0 0")
     if drag == "mujoco":
         opt = next(root.iter("option"))
         opt.set("density", repr(DR.AIR_DENSITY))
@@ -199,6 +224,9 @@ def scene_ids(model) -> SceneIds:
         tray_geoms=tuple(int(model.geom(n).id) for n in TRAY_GEOMS),
         weld=int(weld),
         pallet_weld=int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_EQUALITY, "pallet")),
+        grip_geom=int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "box_grip")),
+        pad_geoms=tuple(int(model.geom(f"{side}/pad").id) for side in ("left", "right")),
+        pad_bodies=tuple(int(model.body(f"{side}/tool").id) for side in ("left", "right")),
         box_mass=float(model.body_mass[box_body]),
         tray_origin=tuple(float(v) for v in model.body("tray").pos))
 
