@@ -247,6 +247,49 @@ def test_check_release_spin():
     assert _status(q, dq, _drop_target(q))[0] == R.ReleaseStatus.OK
 
 
+
+def test_check_release_grasp_axis_speed():
+    # A box moving along its y axis (between the pads) leaves the hands through a pad: with a
+    # bound on that speed the check says INTO_PAD; off by default (inf), it passes.
+    q = _hold()
+    dq = _object_twist_dq(q, np.array([0.0, 0.3, 0.0]), np.zeros(3))
+    land, _ = ref.landing(np.asarray(ROBOT.object_pose(q)[1], float), np.array([0, 0.3, 0]),
+                          ETA, 0.25)
+    assert _status(q, dq, land)[0] == R.ReleaseStatus.OK
+    bounded = R.ReleaseConfig(max_grasp_axis_speed=0.2)
+    assert _status(q, dq, land, config=bounded)[0] == R.ReleaseStatus.INTO_PAD
+    dq_x = _object_twist_dq(q, np.array([0.3, 0.0, 0.0]), np.zeros(3))  # across the axis
+    land_x, _ = ref.landing(np.asarray(ROBOT.object_pose(q)[1], float), np.array([0.3, 0, 0]),
+                            ETA, 0.25)
+    assert _status(q, dq_x, land_x, config=bounded)[0] == R.ReleaseStatus.OK
+
+
+@pytest.mark.parametrize("backend", ["jax", "clarabel"])
+def test_grasp_axis_bound_holds_and_the_states_still_land(backend):
+    # Beyond the paper (the contact grasp of jaxtoss.sim): the release velocity along the
+    # box's y axis is bounded in the top-level QP. Unbounded, these targets' releases move
+    # along it at up to ~0.2 m/s; bounded at 0.05 m/s they still land (the solver moves the
+    # release position instead), and the bound holds, recomputed by float64 kinematics.
+    targets = REACHABLE[[0, 1, 3]]
+    free = R.solve_release_batch(targets, ETA, backend=backend)
+    bound = 0.05
+    cfg = R.ReleaseConfig(max_grasp_axis_speed=bound)
+    out = R.solve_release_batch(targets, ETA, backend=backend, config=cfg)
+    axis_free = []
+    for i, t in enumerate(targets):
+        m = measures(out.q[i], out.dq[i])
+        with jax.enable_x64(True):
+            rot, _ = ROBOT.object_pose(np.asarray(out.q[i], float))
+        speed = abs(float(np.asarray(rot)[:, 1] @ m["velocity"]))
+        assert speed <= bound * (1 + 1e-3) + 1e-5, speed
+        assert bool(out.feasible[i]), R.status_message(out.status[i])
+        check_state(_at(out, i), t)
+        mf = measures(free.q[i], free.dq[i])
+        with jax.enable_x64(True):
+            rot_f, _ = ROBOT.object_pose(np.asarray(free.q[i], float))
+        axis_free.append(abs(float(np.asarray(rot_f)[:, 1] @ mf["velocity"])))
+    assert max(axis_free) > 2 * bound, axis_free  # the bound is not idle on these targets
+
 def test_check_release_velocity_level_grasp():
     q = _hold()
     gk = ROBOT.grasp_kinematics(q)

@@ -47,6 +47,11 @@ the loop also stops earlier. The exact rollout runs only for candidates whose dr
 landing point lies near that of ``v_r`` (a cheap gate; under ``jit`` without ``vmap`` the
 skipped work costs nothing).
 
+Also beyond the paper, ``max_grasp_axis_speed`` (off by default) bounds the box's velocity
+along its grasp axis (its y axis, between the pads) by one more two-sided row of the top-level
+and polish QPs, next to the spin rows, and a check (``INTO_PAD``): flat hands can let the box
+go only in directions the leading pad clears (the contact grasp of ``jaxtoss.sim``).
+
 Feasibility is decided by ``check_release`` (``jaxtoss.planning.release_checks``) from
 forward kinematics of the returned ``(q, dq)`` alone, independently of the solver's internals;
 the status names the first check that failed.

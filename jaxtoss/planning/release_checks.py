@@ -93,6 +93,7 @@ def _checks(gk, q, dq, landing_error, box_width, r_des, robot, cfg: ReleaseConfi
     limits = _limits_hold(robot, q, dq)
     grasp_vel = jnp.max(jnp.abs(gk.jac_c @ dq))
     spin = jnp.linalg.norm(gk.jac_o[3:] @ dq)
+    axis_speed = jnp.abs(gk.object_rotation[:, 1] @ (gk.jac_o[:3] @ dq))
     s = ReleaseStatus
     fails = (
         (~limits, s.JOINT_LIMITS),
@@ -101,6 +102,7 @@ def _checks(gk, q, dq, landing_error, box_width, r_des, robot, cfg: ReleaseConfi
         (~(grasp_vel <= cfg.grasp_tol), s.GRASP_VIOLATED),
         (~(m.orientation_error <= cfg.orientation_tol), s.ORIENTATION),
         (~(spin <= cfg.max_release_spin * (1 + 1e-4) + 1e-6), s.SPIN),
+        (~(axis_speed <= cfg.max_grasp_axis_speed * (1 + 1e-4) + 1e-6), s.INTO_PAD),
         (~(landing_error <= cfg.landing_tol), s.NO_FEASIBLE_VELOCITY),
     )
     status = jnp.asarray(s.OK, jnp.int32)

@@ -42,6 +42,8 @@ __all__ = ["ReleaseConfig", "ReleaseStatus"]
     "SPIN": "the box spins faster than max_release_spin at release",
     "BAD_START": "the start configuration q0 does not hold the box (grasp error over "
     "start_tol)",
+    "INTO_PAD": "the release velocity along the grasp axis exceeds max_grasp_axis_speed: the "
+    "box would leave the hands through a pad",
 })
 class ReleaseStatus(enum.IntEnum):
     """Why a release-state solve ended (``ReleaseState.status``; codes of ``jaxtoss.status``)."""
@@ -61,6 +63,7 @@ class ReleaseStatus(enum.IntEnum):
     ORIENTATION = 111  # the box is not at the requested release orientation
     SPIN = 112  # the box's angular velocity exceeds max_release_spin
     BAD_START = 113  # q0 does not hold the box
+    INTO_PAD = 114  # the box's velocity along the grasp axis exceeds max_grasp_axis_speed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,6 +110,12 @@ class ReleaseConfig:
       polish_tol: landing error (m) below which a candidate is left as it is.
       polish_damping: proximal weight of a polish step.
       polish_weight: weight of the landing residual against the angular-velocity term.
+      max_grasp_axis_speed: largest accepted speed of the box along the grasp axis (the
+        box's y axis, between the pads) at release (m/s; beyond the paper). Flat hands can
+        release a box only in directions the leading pad clears: a velocity along the axis
+        carries the box into a pad (the contact grasp of ``jaxtoss.sim``, docs/simulation.md).
+        A row of the top-level QP and a check (``INTO_PAD``); ``inf`` (default): off, as the
+        shipped workspace was labelled.
       qp: ``jaxtoss.planning.qp.QPSettings`` of both levels. An approximate QP step is enough inside
         the SQP (the next iteration corrects it, and the returned state's limits, grasp and
         landing are verified independently), hence the loose ``reduced_tol_factor``.
@@ -142,4 +151,5 @@ class ReleaseConfig:
     polish_tol: float = 0.002
     polish_damping: float = 1e-3
     polish_weight: float = 100.0
+    max_grasp_axis_speed: float = math.inf
     qp: qp.QPSettings = qp.QPSettings(max_iterations=50, reduced_tol_factor=1e4)

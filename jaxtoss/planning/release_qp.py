@@ -79,15 +79,28 @@ def _spin_bound(cfg: ReleaseConfig, dtype):
     return jnp.full(3, cfg.max_release_spin / math.sqrt(3.0), dtype)
 
 
+def _velocity_rows(gk, cfg: ReleaseConfig, dtype):
+    """``(rows (r, 14), bound (r,))`` of the release velocity's two-sided rows: the box's
+    angular velocity (the spin bound) and, when ``max_grasp_axis_speed`` is finite, its
+    linear velocity along the grasp axis (the box's y axis)."""
+    rows, bound = gk.jac_o[3:], _spin_bound(cfg, dtype)
+    if math.isfinite(cfg.max_grasp_axis_speed):
+        axis = gk.object_rotation[:, 1] @ gk.jac_o[:3]
+        rows = jnp.concatenate([rows, axis[None]])
+        bound = jnp.concatenate([bound, jnp.full(1, cfg.max_grasp_axis_speed, dtype)])
+    return rows, bound
+
+
 def _top_level(gk, basis, v_target, cfg: ReleaseConfig, dq_max, backend):
     """Eq. 20-21: the closest feasible release velocity to ``v_target``."""
     j_p, j_w = gk.jac_o[:3], gk.jac_o[3:]
     n = j_p.shape[1]
     p1, q1 = qp.least_squares(j_p, v_target)
     p2, q2 = qp.least_squares(j_w, jnp.zeros(3, j_p.dtype), jnp.full(3, cfg.w_angular, j_p.dtype))
+    rows, bound = _velocity_rows(gk, cfg, j_p.dtype)
     dq_f, ok = _solve_grasped(p1 + p2 + 2 * cfg.damping * jnp.eye(n, dtype=j_p.dtype), q1 + q2,
-                              basis, -dq_max, dq_max, cfg, backend, rows=j_w,
-                              rows_bound=_spin_bound(cfg, j_p.dtype))
+                              basis, -dq_max, dq_max, cfg, backend, rows=rows,
+                              rows_bound=bound)
     return dq_f, j_p @ dq_f, ok
 
 
@@ -106,7 +119,7 @@ def _polish(gk, basis, dq0, target, eta, dq_max, cfg: ReleaseConfig, backend):
     p = gk.object_position
     dtype = dq0.dtype
     inf = jnp.asarray(jnp.inf, dtype)
-    spin = _spin_bound(cfg, dtype)
+    rows, bound = _velocity_rows(gk, cfg, dtype)
 
     def land_xy(v):
         land = projectile.landing(p, v, eta, target[2], early_exit=True)
@@ -127,8 +140,8 @@ def _polish(gk, basis, dq0, target, eta, dq_max, cfg: ReleaseConfig, backend):
         p2, q2 = qp.least_squares(j_w, jnp.zeros(3, dtype), jnp.full(3, cfg.w_angular, dtype))
         p3, q3 = qp.least_squares(jnp.eye(14, dtype=dtype), dq, jnp.full(14, mu, dtype))
         x, ok = _solve_grasped(p1 + p2 + p3 + 2 * cfg.damping * jnp.eye(14, dtype=dtype),
-                               q1 + q2 + q3, basis, -dq_max, dq_max, cfg, backend, rows=j_w,
-                               rows_bound=spin)
+                               q1 + q2 + q3, basis, -dq_max, dq_max, cfg, backend, rows=rows,
+                               rows_bound=bound)
         use = reached & ok & jnp.all(jnp.isfinite(x))
         return (dq_best, err_best, jnp.where(use, x, dq_best), mu), None
 
