@@ -9,6 +9,8 @@
 #     study.level=0,1,2,3
 #   python experiments/study.py -m +study=sensitivity backend=mujoco \
 #     study.factor=physics.drag study.level=0,1,2
+#   python experiments/study.py -m +study=sensitivity backend=mujoco \
+#     study.factor=physics.grasp study.level=0,1
 # and the planner's own choices (any backend; each sets both planners, factor_paths):
 #   python experiments/study.py -m +study=sensitivity \
 #     study.factor=map_refine,qp_backend study.level=0,1
@@ -26,6 +28,7 @@ factors:
   physics.perturb.mass: [0.0, 0.05, 0.1, 0.2]                # half-range of the mass factor
   physics.perturb.release_jitter: [0.0, 0.0025, 0.005, 0.01] # s, half-range of the release
   physics.drag: [paper, mujoco, none]  # the drag law: Eq. 7 as a force, MuJoCo's fluid, none
+  physics.grasp: [weld, contact]       # the weld, or the pads' friction (MuJoCo C only)
   # The planner (both of the agent's planners, through factor_paths):
   map_refine: [0, 2]         # Gauss-Newton steps of the release on the exact landing error
                              # (0: the throwing map's velocity as it is, Eq. 9; 2: the default)
