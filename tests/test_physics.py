@@ -247,10 +247,21 @@ def test_perturbation_draws():
     assert float(again.mass_factor) == m[5] and int(again.release_offset) == o[5]
     noise = np.stack([np.asarray(PH.torque_noise(again, i)) for i in range(400)])
     assert abs(noise.std() - 0.5) < 0.03 and abs(noise.mean()) < 0.03
+    sized = jax.vmap(lambda k: PH.sample_perturbation(PH.Perturbations(size=0.05, friction=0.3),
+                                                     k, h))(keys)
+    fs, ff = np.asarray(sized.size_factor), np.asarray(sized.friction_factor)
+    assert 0.95 <= fs.min() < 0.96 and 1.04 < fs.max() <= 1.05
+    assert 0.7 <= ff.min() < 0.75 and 1.25 < ff.max() <= 1.3
+    assert np.all(np.asarray(sized.mass_factor) == 1)  # each switch its own
+    assert np.all(np.asarray(off.size_factor) == 1) and np.all(np.asarray(off.friction_factor) == 1)
     with pytest.raises(ValueError, match="mass"):
         PH.Perturbations(mass=1.5)
     with pytest.raises(ValueError, match="latency"):
         PH.Perturbations(latency=-0.01)
+    with pytest.raises(ValueError, match="size"):
+        PH.Perturbations(size=1.0)
+    with pytest.raises(ValueError, match="friction"):
+        PH.Perturbations(friction=-0.1)
 
 
 def _perturbed(models, perturb, key):
@@ -273,7 +284,8 @@ def test_drag_and_mass_perturbations_reach_the_physics(models, monkeypatch):
     flights is below a millimetre: the drag displaces the box ~2 mm in all.)"""
     import jaxtoss.sim.drag as DR
 
-    seen = {"eta": set(), "force_mass": set(), "mass": set(), "inertia": set()}
+    seen = {"eta": set(), "force_mass": set(), "mass": set(), "inertia": set(), "size": set(),
+            "friction": set(), "tray_friction": set(), "rbound": set()}
     force, step = DR.paper_drag_force, mujoco.mj_step
 
     def spy_force(v, mass, eta, xp):
@@ -284,20 +296,37 @@ def test_drag_and_mass_perturbations_reach_the_physics(models, monkeypatch):
     def spy_step(m, d):
         seen["mass"].add(float(m.body_mass[m.body("box").id]))
         seen["inertia"].add(float(m.body_inertia[m.body("box").id][0]))
+        seen["size"].add(float(m.geom_size[m.geom("box").id][0]))
+        seen["rbound"].add(float(m.geom_rbound[m.geom("box").id]))
+        seen["friction"].add(float(m.geom_friction[m.geom("box").id][0]))
+        seen["tray_friction"].add(float(m.geom_friction[m.geom("tray_floor").id][0]))
         return step(m, d)
 
     monkeypatch.setattr(DR, "paper_drag_force", spy_force)
     monkeypatch.setattr(mujoco, "mj_step", spy_step)
-    ep, pert, plant = _perturbed(models, PH.Perturbations(mass=0.1, eta=0.2),
-                                 jax.random.key(0))
+    nominal = SC.physics_model(SCENARIO)
+    size0 = float(nominal.geom_size[nominal.geom("box").id][0])
+    rbound0 = float(nominal.geom_rbound[nominal.geom("box").id])
+    friction0 = float(nominal.geom_friction[nominal.geom("box").id][0])
+    tray0 = float(nominal.geom_friction[nominal.geom("tray_floor").id][0])
+    ep, pert, plant = _perturbed(models, PH.Perturbations(mass=0.1, eta=0.2, size=0.05,
+                                                          friction=0.3), jax.random.key(0))
     monkeypatch.undo()
     assert int(ep.status) == EpisodeStatus.OK
     assert abs(float(pert.mass_factor) - 1) > 0.01 and abs(float(pert.eta_factor) - 1) > 0.05
+    f_s, f_f = float(pert.size_factor), float(pert.friction_factor)
+    assert abs(f_s - 1) > 0.005 and abs(f_f - 1) > 0.03
+    np.testing.assert_allclose(sorted(seen["size"]), [size0 * f_s], rtol=1e-6)
+    np.testing.assert_allclose(sorted(seen["rbound"]), [rbound0 * f_s], rtol=1e-6)
+    np.testing.assert_allclose(sorted(seen["friction"]), [friction0 * f_f], rtol=1e-6)
+    np.testing.assert_allclose(sorted(seen["tray_friction"]), [tray0 * f_f], rtol=1e-6)
+    assert plant.model.geom_size[plant.ids.box_geom][0] == size0  # nominal again
     assert seen["eta"] == {float(models.eta) * float(pert.eta_factor)}
     assert seen["force_mass"] == {plant.box_mass}
     np.testing.assert_allclose(sorted(seen["mass"]), [plant.box_mass * float(pert.mass_factor)])
     np.testing.assert_allclose(sorted(seen["inertia"]),
-                               [plant.box_inertia[0] * float(pert.mass_factor)])
+                               [plant.box_inertia[0] * float(pert.mass_factor) * f_s ** 2],
+                               rtol=1e-6)
     assert plant.model.body_mass[plant.ids.box_body] == plant.box_mass
 
 

@@ -118,7 +118,8 @@ def test_mujoco_c_diverging_episode_is_flagged(setup, c_run):
 
 
 @pytest.mark.parametrize("perturb", [PH.Perturbations(release_jitter=0.005),
-                                     PH.Perturbations(eta=0.2)], ids=["jitter", "eta"])
+                                     PH.Perturbations(eta=0.2, size=0.05, friction=0.3)],
+                         ids=["jitter", "eta-size-friction"])
 def test_perturbed_episodes_agree_across_backends(setup, perturb):
     """The perturbation draws are data: the compiled MJX program runs them as they are, and
     both backends simulate the same perturbed episodes. (Mass +-10% is left out here: with

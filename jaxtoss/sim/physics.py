@@ -57,8 +57,11 @@ physics steps: the tracking ramp reaches the release velocity at the tick's end,
 leaves earlier or later than planned); white noise on every motor torque at every physics
 step (N m; then clipped to the effort limits); a motion-capture latency (each frame shows
 the tray as it was ``latency`` s earlier; fixed, not drawn, so that a sensitivity table reads
-as a delay). The plants take the draws as data (``EpisodePerturbation``): switching a
-perturbation compiles nothing again. The belt profile's own randomness is the scenario's.
+as a delay); the box's size (factor ``U(1 - size, 1 + size)`` on every edge, inertia with its
+square; the planner keeps the nominal box); the sliding friction of the box and the tray
+(factor ``U(1 - friction, 1 + friction)``). The plants take the draws as data
+(``EpisodePerturbation``): switching a perturbation compiles nothing again. The belt
+profile's own randomness is the scenario's.
 
 **Divergence**: a non-finite state, a contact deeper than ``max_penetration`` or (MuJoCo C)
 a simulator warning stops the episode with ``SIM_DIVERGED``; the others of its batch go on.
@@ -92,7 +95,8 @@ __all__ = ["EpisodePerturbation", "Monitor", "Perturbations", "PhysicsConfig", "
 
 #: fold_in indices of the perturbation draws on an episode's key (apart from the scenario's
 #: ``split``): one per quantity, never reused.
-_PERTURB_DRAW = {"mass": 1001, "eta": 1002, "release": 1003, "torque_noise": 1004}
+_PERTURB_DRAW = {"mass": 1001, "eta": 1002, "release": 1003, "torque_noise": 1004,
+                 "size": 1005, "friction": 1006}
 
 
 def _positive(name, v):
@@ -115,6 +119,13 @@ class Perturbations:
       release_jitter: half-range of the release's timing error (s; 0.005 for +-5 ms).
       torque_noise: standard deviation of the motor torque noise, per joint and step (N m).
       latency: the motion capture's delay (s; fixed).
+      size: half-range of the box's size factor (all edges alike; its inertia scales with
+        the square, its mass is ``mass``'s). The planner and the controller keep the nominal
+        box (the grasp width, the landing height): the size acts in the contacts with the
+        tray and the rest; the rest's height check (``rest_height_tol``, 1 cm) holds for
+        factors within about +-7%. < 1.
+      friction: half-range of the factor on the sliding friction of the box and the tray
+        (MuJoCo takes the larger of two geoms' frictions, so both are scaled). < 1.
     """
 
     mass: float = 0.0
@@ -122,11 +133,14 @@ class Perturbations:
     release_jitter: float = 0.0
     torque_noise: float = 0.0
     latency: float = 0.0
+    size: float = 0.0
+    friction: float = 0.0
 
     def __post_init__(self):
-        for name in ("mass", "eta", "release_jitter", "torque_noise", "latency"):
+        for name in ("mass", "eta", "release_jitter", "torque_noise", "latency", "size",
+                     "friction"):
             _non_negative(name, getattr(self, name))
-        for name in ("mass", "eta"):
+        for name in ("mass", "eta", "size", "friction"):
             if getattr(self, name) >= 1.0:
                 raise ValueError(f"{name}: expected a half-range below 1, got "
                                  f"{getattr(self, name)!r}")
@@ -143,6 +157,8 @@ class EpisodePerturbation(NamedTuple):
       latency: the motion capture's delay (s).
       torque_noise: the torque noise's standard deviation (N m).
       noise_key: (2,) uint32 key data of the torque noise (step ``i``: ``fold_in(key, i)``).
+      size_factor: the box's edges over the nominal.
+      friction_factor: the box's and the tray's sliding friction over the nominal.
     """
 
     mass_factor: jax.Array
@@ -151,6 +167,8 @@ class EpisodePerturbation(NamedTuple):
     latency: jax.Array
     torque_noise: jax.Array
     noise_key: jax.Array
+    size_factor: jax.Array
+    friction_factor: jax.Array
 
 
 def sample_perturbation(p: Perturbations, key, h: float, dtype=None) -> EpisodePerturbation:
@@ -170,7 +188,8 @@ def sample_perturbation(p: Perturbations, key, h: float, dtype=None) -> EpisodeP
         mass_factor=1.0 + p.mass * sym("mass"), eta_factor=1.0 + p.eta * sym("eta"),
         release_offset=offset, latency=jnp.asarray(p.latency, dtype),
         torque_noise=jnp.asarray(p.torque_noise, dtype),
-        noise_key=jax.random.key_data(jax.random.fold_in(key, _PERTURB_DRAW["torque_noise"])))
+        noise_key=jax.random.key_data(jax.random.fold_in(key, _PERTURB_DRAW["torque_noise"])),
+        size_factor=1.0 + p.size * sym("size"), friction_factor=1.0 + p.friction * sym("friction"))
 
 
 def torque_noise(pert: EpisodePerturbation, step, impl=None):

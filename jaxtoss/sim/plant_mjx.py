@@ -85,9 +85,16 @@ def _episode(plant_static, mx, d0, models: AG.Models, key, fault_tick,
 
     key_impl = jax.random.key_impl(key)
     box = ids.box_body
+    rubbing = jnp.asarray([ids.box_geom, *ids.tray_geoms])
     mx = mx.replace(
         body_mass=jnp.asarray(mx.body_mass).at[box].multiply(pert.mass_factor),
-        body_inertia=jnp.asarray(mx.body_inertia).at[box].multiply(pert.mass_factor))
+        body_inertia=jnp.asarray(mx.body_inertia).at[box].multiply(
+            pert.mass_factor * pert.size_factor ** 2),
+        geom_size=jnp.asarray(mx.geom_size).at[ids.box_geom].multiply(pert.size_factor),
+        geom_rbound=jnp.asarray(mx.geom_rbound).at[ids.box_geom].multiply(pert.size_factor),
+        geom_aabb=jnp.asarray(mx.geom_aabb).at[ids.box_geom].multiply(pert.size_factor),
+        geom_friction=jnp.asarray(mx.geom_friction).at[rubbing, 0].multiply(
+            pert.friction_factor))
     never = jnp.int32(sc.n_control_steps * n_sub + 1000)  # no release pending
     k_params, k_meas = jax.random.split(key)
     params = S.sample_episode(sc, k_params, dtype)

@@ -185,6 +185,14 @@ class MujocoPlant:
         box = self.ids.box_body
         self.box_mass, self.box_inertia = float(self.model.body_mass[box]), \
             self.model.body_inertia[box].copy()
+        # The geoms the size and friction perturbations scale, and their nominal values.
+        self.sized_geoms = [self.ids.box_geom] + ([self.ids.grip_geom]
+                                                  if self.ids.grip_geom >= 0 else [])
+        self.box_geom_size = self.model.geom_size[self.sized_geoms].copy()
+        self.box_geom_bounds = (self.model.geom_rbound[self.sized_geoms].copy(),
+                                self.model.geom_aabb[self.sized_geoms].copy())
+        self.rubbing_geoms = [self.ids.box_geom, *self.ids.tray_geoms]
+        self.rubbing_friction = self.model.geom_friction[self.rubbing_geoms, 0].copy()
 
     def programs(self, models: AG.Models) -> _Programs:
         """The jitted agent functions for ``models``' layout (built on first use, shared by
@@ -227,8 +235,13 @@ def run_episode(plant: MujocoPlant, models: AG.Models, key, trace: bool = False,
                             n_ticks * n_sub if perturb.torque_noise > 0 else 0)
     pert = jax.tree.map(np.asarray, pert)
     noise = np.asarray(noise, float)
+    size_f, friction_f = float(pert.size_factor), float(pert.friction_factor)
     m.body_mass[ids.box_body] = plant.box_mass * float(pert.mass_factor)
-    m.body_inertia[ids.box_body] = plant.box_inertia * float(pert.mass_factor)
+    m.body_inertia[ids.box_body] = plant.box_inertia * float(pert.mass_factor) * size_f ** 2
+    m.geom_size[plant.sized_geoms] = plant.box_geom_size * size_f
+    m.geom_rbound[plant.sized_geoms] = plant.box_geom_bounds[0] * size_f  # the broad phase's
+    m.geom_aabb[plant.sized_geoms] = plant.box_geom_bounds[1] * size_f
+    m.geom_friction[plant.rubbing_geoms, 0] = plant.rubbing_friction * friction_f
     release_offset = int(pert.release_offset)
     never = n_ticks * n_sub + abs(release_offset) + 1
     release_at = never  # the physics step at which the weld lets go
@@ -429,6 +442,9 @@ def run_episode(plant: MujocoPlant, models: AG.Models, key, trace: bool = False,
     mon = mon._replace(energy=energy)
     m.geom_pos[ids.box_geom] = 0.0
     m.body_mass[ids.box_body], m.body_inertia[ids.box_body] = plant.box_mass, plant.box_inertia
+    m.geom_size[plant.sized_geoms] = plant.box_geom_size
+    m.geom_rbound[plant.sized_geoms], m.geom_aabb[plant.sized_geoms] = plant.box_geom_bounds
+    m.geom_friction[plant.rubbing_geoms, 0] = plant.rubbing_friction
     box = np.nan_to_num(qpos[bq:bq + 3].copy(), nan=np.inf)
     vel = np.nan_to_num(qvel[bv:bv + 3].copy(), nan=np.inf)
     tp, tvel = tray_now()
