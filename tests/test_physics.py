@@ -226,6 +226,8 @@ def test_contact_grasp_settings_are_checked():
 
     with pytest.raises(ValueError, match="weld only"):
         PX.MjxPlant(SCENARIO, PH.PhysicsConfig(grasp="contact"), (0.45, 0.0, 0.35), None)
+    with pytest.raises(ValueError, match="fluid"):
+        PX.MjxPlant(SCENARIO, PH.PhysicsConfig(drag="mujoco"), (0.45, 0.0, 0.35), None)
 
 # ---- perturbations (PhysicsConfig.perturb): the draws, then their effect on an episode ------
 

@@ -45,6 +45,13 @@ class MjxPlant:
         if cfg.grasp != "weld":
             raise ValueError(f"grasp: the MJX plant holds the box by the weld only, got "
                              f"{cfg.grasp!r} (the contact grasp runs on backend='mujoco')")
+        if cfg.drag == "mujoco":
+            # MJX takes a fluid only with Euler or RK4: Euler diverged in every episode within
+            # 0.04 s, and with RK4 the closed loop retreats at its first motion (NO_PLAN at
+            # 3.1 s, in MuJoCo C with RK4 as well; measured 2026-12-21, docs/simulation.md).
+            raise ValueError("drag: the MJX plant cannot run MuJoCo's fluid ('mujoco'): "
+                             "neither integrator MJX allows with it (Euler, RK4) runs the "
+                             "episode; use backend='mujoco' (implicitfast) for drag='mujoco'")
         self.scenario, self.cfg = scenario, cfg
         model = SC.physics_model(scenario, contacts=cfg.contacts, drag=cfg.drag,
                                  box_position=box_position, fluid_integrator="RK4")

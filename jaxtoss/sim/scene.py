@@ -36,7 +36,8 @@ with the scenario's box (size, mass) and tray start, and with the options of the
   belt too).
 * **Drag** (``drag``): ``"paper"`` and ``"none"`` keep air density 0 (the plant applies Eq. 7,
   ``jaxtoss.sim.drag``); ``"mujoco"`` sets MuJoCo's fluid (density 1.2; the integrator stays
-  ``implicitfast`` on MuJoCo C, ``RK4`` on MJX, which refuses ``implicitfast`` with a fluid).
+  ``implicitfast`` on MuJoCo C; MJX refuses ``implicitfast`` with a fluid, and the MJX plant
+  refuses the fluid: neither integrator MJX allows with it runs the episodes).
 
 The scene's tray is 0.30 m across the belt and 0.40 m along it, on a slide along the world y
 axis: a ``Scenario`` with another tray size or belt direction raises ``ValueError``.
