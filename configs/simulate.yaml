@@ -2,7 +2,8 @@
 # the paper's Fig. 18 (error per speed) and Fig. 22 (histograms with / without adaptation).
 #   python experiments/simulate.py speeds=[0.2,0.3,0.4] n_episodes=5
 #   python experiments/simulate.py scenario.profile.kind=sinusoid adaptation=[true,false]
-#   python experiments/simulate.py physics=mujoco_drag backend=mjx batch_size=1000
+#   python experiments/simulate.py physics=mujoco_drag backend=mujoco   # (MJX refuses the fluid)
+#   python experiments/simulate.py backend=mjx batch_size=1000          # (a GPU)
 # Scenario and physics are jaxtoss.sim.Scenario / PhysicsConfig (defaults in the code); the
 # belt speed of each condition replaces scenario.profile.speed.
 defaults:
