@@ -348,8 +348,9 @@ def test_outlier_burst_is_not_taken_for_a_jump():
 # The measurement noise, measured (jaxtoss.motion.noise).
 
 
-def _numpy_noise_std(times, z, window, max_gap):
-    """Reference: median of the normalized second divided differences of the last triples."""
+def _numpy_noise_std(times, z, window, max_gap, group=5):
+    """Reference: the median over groups of ``group`` consecutive triples of the mean squared
+    normalized second divided difference, over the group mean's median under white noise."""
     e2 = []
     for k in range(2, len(times)):
         h1, h2 = times[k - 1] - times[k - 2], times[k] - times[k - 1]
@@ -357,8 +358,9 @@ def _numpy_noise_std(times, z, window, max_gap):
             continue
         w = 2 * np.array([1 / (h1 * (h1 + h2)), -1 / (h1 * h2), 1 / (h2 * (h1 + h2))])
         e2.append((w @ z[k - 2:k + 1] / np.linalg.norm(w)) ** 2)
-    e2 = np.concatenate(e2[-window:])
-    return np.sqrt(np.sort(e2)[(len(e2) - 1) // 2] / 0.454936423119572)
+    e2 = np.asarray(e2[-window:])
+    means = e2[len(e2) % group:].reshape(-1, 3 * group).mean(axis=1)
+    return np.sqrt(np.sort(means)[(len(means) - 1) // 2] / 0.9165)
 
 
 @pytest.mark.parametrize("std", [0.005, 0.02])
@@ -378,7 +380,7 @@ def test_a_noisier_tracker_than_assumed_is_measured_and_followed(std):
     measured = float(est.noise_std(state, CFG))
     ref = _numpy_noise_std(t, z.astype(float), CFG.noise_window, 3.0 / RATE)
     np.testing.assert_allclose(measured, ref, rtol=1e-5)
-    assert 0.7 * std <= measured <= 1.3 * std  # the median of 60 triples: ~10% spread
+    assert 0.75 * std <= measured <= 1.25 * std  # 60 triples: ~9% spread
     bound = 3 * _crlb_velocity(int(RATE), std=std)
     assert np.abs(np.asarray(e.velocity[-1]) - [0.0, -0.3, 0.0]).max() <= bound
 
@@ -623,6 +625,8 @@ def test_config_and_shapes_validated():
         EstimatorConfig(noise_ratio=0.5)
     with pytest.raises(ValueError, match="noise_window"):
         EstimatorConfig(noise_window=2)
+    with pytest.raises(ValueError, match="noise_window"):
+        EstimatorConfig(noise_window=62)
     with pytest.raises(ValueError, match="adapt_noise"):
         EstimatorConfig(adapt_noise="yes")
     with pytest.raises(ValueError, match="sg_window"):

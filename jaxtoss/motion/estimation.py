@@ -99,7 +99,7 @@ from jaxtoss._checks import check_array, is_traced
 from jaxtoss._precision import highest_precision
 from jaxtoss.motion.estimator_state import _C, COUNTERS, EstimatorState, TargetEstimate
 from jaxtoss.motion.kalman import _kf_update, _pack, _predict, _reacquire
-from jaxtoss.motion.noise import measured_variance, normalized_second_difference
+from jaxtoss.motion.noise import GROUP, measured_variance, normalized_second_difference
 from jaxtoss.motion.savgol import _savgol_fit, savgol_fit
 
 __all__ = [
@@ -171,10 +171,11 @@ class EstimatorConfig:
       adapt_noise: measure the noise from the frames (``jaxtoss.motion.noise``) and use it
         where it exceeds ``noise_ratio * noise_std^2``; ``noise_std`` is then the least noise
         assumed. False: ``noise_std`` always (a tracker noisier than it is gated out).
-      noise_window: frames whose second differences measure the noise (60: 0.5 s).
+      noise_window: frame triples whose second differences measure the noise (60: 0.5 s; a
+        multiple of ``jaxtoss.motion.noise.GROUP`` = 5, at least 20).
       noise_ratio: the dead band of the measured noise variance over ``noise_std^2`` (3: a
         tracker up to 1.7 times noisier than assumed keeps the fixed filter, which gates
-        about 13% of its frames there; the median of 60 triples spreads by ~10%, and
+        about 13% of its frames there; the measured noise of 60 triples spreads by ~9%, and
         outliers lift it, so a narrower band would switch at the assumed noise).
     """
 
@@ -222,8 +223,9 @@ class EstimatorConfig:
             raise ValueError(f"reacquire_frames: expected >= 3, got {self.reacquire_frames}")
         if self.warmup_frames < 1:
             raise ValueError(f"warmup_frames: expected >= 1, got {self.warmup_frames}")
-        if self.noise_window < 3:
-            raise ValueError(f"noise_window: expected >= 3, got {self.noise_window}")
+        if self.noise_window < 20 or self.noise_window % GROUP:
+            raise ValueError(f"noise_window: expected a multiple of {GROUP} >= 20, got "
+                             f"{self.noise_window}")
         if self.max_consecutive_misses < 1:
             raise ValueError("max_consecutive_misses: expected >= 1, got "
                              f"{self.max_consecutive_misses}")
@@ -281,7 +283,7 @@ def _noise_variance(noise, config: EstimatorConfig):
     r = jnp.asarray(config.noise_std ** 2, noise.dtype)
     if not config.adapt_noise:
         return r
-    return measured_variance(noise, r, config.noise_ratio, 3 * min(20, config.noise_window))
+    return measured_variance(noise, r, config.noise_ratio, 4)  # 20 triples
 
 
 @highest_precision
@@ -560,9 +562,9 @@ def estimate(state: EstimatorState, time, config: EstimatorConfig) -> TargetEsti
 def noise_std(state: EstimatorState, config: EstimatorConfig):
     """The measurement noise the filter uses now, standard deviation per axis (m).
 
-    ``config.noise_std`` until the frames show more (``adapt_noise``: the median of the
-    normalized second differences of the last ``noise_window`` frame triples, above the dead
-    band ``noise_ratio``; ``jaxtoss.motion.noise``).
+    ``config.noise_std`` until the frames show more (``adapt_noise``: a median of group means
+    of the squared normalized second differences of the last ``noise_window`` frame triples,
+    above the dead band ``noise_ratio``; ``jaxtoss.motion.noise``).
 
     Args:
       state: ``EstimatorState``.

@@ -16,19 +16,26 @@ plus ``a`` (the acceleration: under 1 m/s^2 for the paper's perturbation, 0.03 m
 Normalized, ``e = w . z / |w|`` has the variance ``sigma^2`` of one frame's noise per axis,
 for any spacing. The squares ``e^2`` of the last ``noise_window`` triples (all finite frames,
 used by the filter or gated out, so the estimate does not depend on the gate it sets) and
-three axes are kept, and the noise variance is their median over the median of chi-square
-with one degree of freedom (0.4549). A median, because an outlier frame or a jump of the tray
-spoils the three triples that contain it, and must not raise the noise for the next half
-second. Triples across a gap longer than ``max_gap`` (missing frames: the acceleration term
-grows with the square of the spacing) are not counted.
+three axes are kept. The noise variance is a median of means: the means of ``e^2`` over groups
+of ``GROUP`` = 5 consecutive triples (15 squares each), their median, over the median of a
+group mean under pure noise (0.9165: below chi-square's 15 / 15 = 0.9559, because consecutive
+triples share frames, so a group holds fewer than 15 independent squares; by simulation of 4e5
+groups). A median,
+because an outlier frame or a jump of the tray spoils the three triples that contain it (one
+or two groups) and must not raise the noise for the next half second; of group means, because
+a median over all 180 squares needed a sort that cost ~20 us a frame on a CPU (ten times the
+rest of the estimator), and the 12 group means sort in well under one (2.7 us a frame for the
+whole estimator with it, 1.2 us without), spreading less (the measured standard deviation
+spreads by ~9% over 60 triples, against ~10%). Triples across a gap longer than ``max_gap``
+(missing frames: the acceleration term grows with the square of the spacing) are not counted.
 
 The variance in use (``measured_variance``): ``noise_std^2`` while fewer than
 ``min_samples`` squares are kept or while the measured variance stays under ``ratio`` times
 it (a dead band, 3 by default: at the assumed noise the filter is exactly the fixed-noise
 filter of ``jaxtoss.motion.kalman``), else the measured variance. The band must hold the
 median's spread and what outliers add to it: over 60 triples the measured standard deviation
-spreads by about 10% (25% seen on one draw), and a fraction ``p`` of outlier frames spoils
-about ``3 p`` of the triples (2% of frames: the median rises by about 10%).
+spreads by about 9% (1st-99th percentile 0.8-1.2 of the truth), and a fraction ``p`` of
+outlier frames spoils one or two groups each (2% of frames: the median rises by ~10%).
 
 References:
   M. Bombile, A. Billard, Sec. 7 (sensing: Savitzky-Golay and a Kalman filter on motion
@@ -40,10 +47,14 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-__all__ = ["CHI2_1_MEDIAN", "measured_variance", "normalized_second_difference"]
+__all__ = ["GROUP", "GROUP_MEAN_MEDIAN", "measured_variance", "normalized_second_difference"]
 
-#: Median of the chi-square distribution with one degree of freedom.
-CHI2_1_MEDIAN = 0.454936423119572
+#: Consecutive triples per group mean.
+GROUP = 5
+#: The median of a group's mean ``e^2`` in units of the noise variance, for white noise on
+#: regular frames (Monte Carlo, 4e5 groups of 5 overlapping triples x 3 axes; chi-square's
+#: 15 / 15 would be 0.9559 for independent squares).
+GROUP_MEAN_MEDIAN = 0.9165
 
 
 def normalized_second_difference(frames, max_gap):
@@ -67,23 +78,24 @@ def normalized_second_difference(frames, max_gap):
     return jnp.where(ok, e, 0.0), ok
 
 
-def measured_variance(samples, floor, ratio, min_samples):
+def measured_variance(samples, floor, ratio, min_groups):
     """The measurement-noise variance in use, per axis, from the kept squares.
 
     Args:
-      samples: (W, 3) squares ``e^2`` of the last triples (``inf`` in empty slots).
+      samples: (W, 3) squares ``e^2`` of the last triples, oldest first (``inf`` in empty
+        slots); W a multiple of ``GROUP``.
       floor: the assumed variance ``noise_std^2``.
       ratio: the dead band: the measured variance replaces ``floor`` only above ``ratio *
         floor``.
-      min_samples: least number of kept squares for a measurement.
+      min_groups: least number of full groups (``GROUP`` triples each) for a measurement.
 
     Returns:
       () the variance (m^2), ``floor`` or the measured one.
     """
-    flat = samples.reshape(-1)
-    n = jnp.sum(jnp.isfinite(flat))
-    ordered = jnp.sort(flat)  # the empty slots (inf) last
+    means = jnp.mean(samples.reshape(-1, GROUP * 3), axis=1)  # inf where a slot is empty
+    n = jnp.sum(jnp.isfinite(means))
+    ordered = jnp.sort(means)  # the empty groups (inf) last
     median = ordered[jnp.maximum((n - 1) // 2, 0)]
-    var = median / CHI2_1_MEDIAN
-    use = (n >= min_samples) & (var > ratio * floor)
+    var = median / GROUP_MEAN_MEDIAN
+    use = (n >= min_groups) & (var > ratio * floor)
     return jnp.where(use, var, floor).astype(samples.dtype)
