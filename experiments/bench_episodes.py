@@ -6,6 +6,8 @@ Rows, in one process:
   a CPU), in standby (no IK) and while tossing (the IK QP with the grasp), median of
   ``--repeats`` calls;
 * ``plan_kernel + motion_plan``: one re-plan as the episode makes it at 10 Hz (jitted);
+* the target estimator per 120 Hz frame (``filter_track`` over 600 frames, jitted), with the
+  measured noise (``adapt_noise``, the default) and without;
 * episodes of ``Scenario()`` (the paper's constant 0.30 m/s trial) through ``simulate``:
   compile + first batch, then ``--episodes`` per batch, as episodes per minute, per method
   (``map`` on a CPU, ``vmap`` on a GPU by default); goal >= 1,000 per minute on a CPU and
@@ -13,11 +15,13 @@ Rows, in one process:
 
     python experiments/bench_episodes.py                              # CPU
     python experiments/bench_episodes.py --episodes 20000 --methods vmap   # GPU
+    python experiments/bench_episodes.py --episodes 0                      # the rows only
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 import time
 
@@ -74,6 +78,15 @@ def tick_rows(models, cfg, repeats):
 
     rows.append(("re-plan (plan_kernel + motion_plan, warm)", median_us(
         jax.jit(replan), p + jnp.asarray([0.0, -0.03, 0.0]), repeats=max(repeats // 10, 5))))
+
+    n = 600  # 5 s of motion capture
+    times = jnp.arange(n, dtype=jnp.float32) / 120.0
+    track = p + times[:, None] * v + 1e-3 * jax.random.normal(jax.random.key(0), (n, 3))
+    for adapt in (True, False):
+        ecfg = dataclasses.replace(cfg.estimator, adapt_noise=adapt)
+        run = jax.jit(lambda t, z, ecfg=ecfg: E.filter_track(t, z, ecfg).position)
+        rows.append((f"estimator per frame (filter_track of {n}), adapt_noise={adapt}",
+                     median_us(run, times, track, repeats=max(repeats // 10, 5)) / n))
     return rows
 
 
@@ -94,8 +107,8 @@ def main():
     print("|---|---:|")
     if not args.no_ticks:
         for name, us in tick_rows(models, cfg, args.repeats):
-            print(f"| {name} | {us:.0f} us |", flush=True)
-    for method in methods:
+            print(f"| {name} | {us:.3g} us |", flush=True)
+    for method in methods if args.episodes > 0 else ():
         t0 = time.perf_counter()
         ep = sim.simulate(scenario, n_episodes=args.episodes, key=jax.random.key(0),
                           models=models, method=method, config=cfg)
