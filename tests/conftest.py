@@ -4,8 +4,11 @@
 float64 for a reference comparison switch it on locally with ``jax.enable_x64(True)``.
 MuJoCo's GL backend is chosen when mujoco is first imported, by whichever test comes first, so
 it is set here: ``MUJOCO_GL=egl`` (headless; Mesa's EGL on the CPU machines) unless set.
+Each test module's compiled programs are freed when it ends (``jax.clear_caches``): the suite
+compiles hundreds of large programs (the MJX plants, the vmapped planner) in one process.
 """
 
+import gc
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -21,6 +24,14 @@ def pytest_addoption(parser):
 def pytest_configure(config):
     if config.getoption("--x64") or os.environ.get("JAXTOSS_X64") == "1":
         jax.config.update("jax_enable_x64", True)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _free_compiled_programs():
+    """Free the module's compiled programs (and what holds them) when it ends."""
+    yield
+    jax.clear_caches()
+    gc.collect()
 
 
 @pytest.fixture
