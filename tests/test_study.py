@@ -231,6 +231,50 @@ def test_a_study_split_over_processes_merges_to_the_single_process_run(tmp_path)
         shards.merge_shards(bad)
 
 
+def test_processes_that_finish_together_merge_once(tmp_path):
+    """Both processes of a job see both shards when they finish together: one merges, the
+    other leaves it (CI once failed when both wrote summary.json through one temp file)."""
+    import os
+    import threading
+
+    study = Study(name="constant_speed", n_episodes=6, seed=2)
+    runner.run_study(study, tmp_path / "one", simulate=fake.simulate)
+    out = tmp_path / "split"
+    for i in range(2):
+        runner.run_study(study, out, simulate=fake.simulate, shard=(i, 2))
+    (out / runner.EPISODES_FILE).unlink()
+    fp = runner.read_summary(out)["fingerprint"]
+    # A merge in progress (the lock held): this process leaves it to that one.
+    lock = out / shards.MERGE_LOCK
+    lock.write_text("12345")
+    assert shards.merge_shards(out, count=2, fingerprint=fp) is None
+    assert not (out / runner.EPISODES_FILE).exists()
+    # A dead merger's lock is broken.
+    old = lock.stat().st_mtime - 2 * shards.STALE_LOCK_SECONDS
+    os.utime(lock, (old, old))
+    assert shards.merge_shards(out, count=2, fingerprint=fp)["state"] == "finished"
+    assert not lock.exists()
+    # Eight mergers at once: no error, the tables are the single process's.
+    errors, barrier = [], threading.Barrier(8)
+
+    def merge():
+        barrier.wait()
+        try:
+            shards.merge_shards(out, count=2, fingerprint=fp)
+        except Exception as e:  # noqa: BLE001 (the test collects every failure)
+            errors.append(e)
+
+    threads = [threading.Thread(target=merge) for _ in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    assert (out / runner.EPISODES_FILE).read_text() == \
+        (tmp_path / "one" / runner.EPISODES_FILE).read_text()
+    assert list(out.glob("*.tmp")) == [] and not lock.exists()
+
+
 def test_two_processes_of_one_job_run_one_study_through_the_app(tmp_path):
     """The multi-node path on one host: two processes of one jax.distributed job (as two
     SLURM tasks would be) run the app on one study; the merged run equals one process's."""
@@ -250,7 +294,9 @@ def test_two_processes_of_one_job_run_one_study_through_the_app(tmp_path):
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
              for i in range(2)]
     outs = [p.communicate(timeout=300)[0] for p in procs]
-    assert all(p.returncode == 0 for p in procs), outs
+    assert all(p.returncode == 0 for p in procs), \
+        [f"process {i} exit {p.returncode}: ...{o[-3000:]}" for i, (p, o) in
+         enumerate(zip(procs, outs, strict=True))]
     assert any("process 1 of 2" in o for o in outs), outs
     (tmp_path / "single").mkdir()
     single = run_app(["+study=constant_speed", "study.n_episodes=9"], tmp_path / "single")

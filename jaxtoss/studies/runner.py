@@ -129,7 +129,7 @@ def _write_json(path: pathlib.Path, data) -> None:
             return str(x)  # "inf", "nan": JSON has no such numbers
         return x
 
-    tmp = path.with_suffix(".tmp")
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")  # per process: two writers never share one
     tmp.write_text(json.dumps(clean(data), indent=1))
     tmp.replace(path)
 
@@ -138,7 +138,8 @@ def _write_episodes(path: pathlib.Path, episodes: EP.Episodes) -> None:
     cols = EP.as_columns(episodes)
     names = ["episode", *cols]
     n = len(cols["status"])
-    with path.open("w", newline="") as f:
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    with tmp.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(names)
         for i in range(n):
@@ -148,6 +149,7 @@ def _write_episodes(path: pathlib.Path, episodes: EP.Episodes) -> None:
                 row.append(repr(float(v)) if isinstance(v, np.floating) else
                            (int(v) if isinstance(v, np.integer | np.bool_) else v))
             w.writerow(row)
+    tmp.replace(path)  # a reader never sees half a table
 
 
 def _base_record(study, setting, fp, backend, extra, simulator=""):

@@ -14,14 +14,20 @@ fingerprint, in process order (the rows of a single-process run), and writes the
 directory's ``episodes.csv`` and ``summary.json`` as a single process would (plus
 ``shards``: the count, and ``seconds``: the slowest process's run time). The last process to
 finish merges; ``jaxtoss.studies.collect.gather`` merges any run directory whose shards are
-complete but not yet merged (a process that died after writing its shard).
+complete but not yet merged (a process that died after writing its shard). Processes that
+finish together both see every shard: the merge is taken by one of them only, through an
+exclusive lock file (``merge.lock``, created with ``O_EXCL``; one older than
+``STALE_LOCK_SECONDS`` is a dead merger's and is broken).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import pathlib
 import re
+import time
 
 import numpy as np
 
@@ -30,6 +36,8 @@ from jaxtoss.sim import episodes as EP
 __all__ = ["SHARD_GLOB", "merge_shards", "shard_name", "write_shard"]
 
 SHARD_GLOB = "episodes.shard-*-of-*.npz"
+MERGE_LOCK = "merge.lock"
+STALE_LOCK_SECONDS = 120.0  # a merge writes two files: seconds; older is a dead process's
 _SHARD_RE = re.compile(r"episodes\.shard-(\d+)-of-(\d+)\.npz$")
 
 
@@ -59,6 +67,26 @@ def write_shard(out_dir, index: int, count: int, episodes: EP.Episodes, record: 
     tmp.replace(path)
 
 
+@contextlib.contextmanager
+def _merge_lock(out: pathlib.Path):
+    """Yield True to the one process that may merge ``out`` now, False to the others."""
+    path = out / MERGE_LOCK
+    with contextlib.suppress(FileNotFoundError):
+        if time.time() - path.stat().st_mtime > STALE_LOCK_SECONDS:
+            path.unlink(missing_ok=True)
+    try:
+        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        yield False
+        return
+    try:
+        os.write(fd, str(os.getpid()).encode())
+        os.close(fd)
+        yield True
+    finally:
+        path.unlink(missing_ok=True)
+
+
 def _read(path: pathlib.Path):
     with np.load(path, allow_pickle=False) as z:
         record = json.loads(str(z["record"]))
@@ -77,7 +105,8 @@ def merge_shards(out_dir, *, count: int | None = None,
         removed once this job's shards are merged); None: the directory must hold one job's.
 
     Returns:
-      The merged ``summary.json`` record, or None.
+      The merged ``summary.json`` record, or None (also when another process is merging
+      the same shards now).
 
     Raises:
       ValueError: shards of different counts or fingerprints in one directory, or rows that
@@ -110,17 +139,20 @@ def merge_shards(out_dir, *, count: int | None = None,
     stops = [r["rows"] for r in records]
     if [a for a, _ in stops] != [0] + [b for _, b in stops[:-1]]:
         raise ValueError(f"{out}: the shards' rows {stops} do not tile the episodes")
-    episodes = EP.concatenate_episodes([e for _, e in parts])
-    first = records[0]
-    summary = EP.summarize(episodes, radii=tuple(first["radii"]),
-                           confidence=float(first["confidence"]))
-    R._write_episodes(out / R.EPISODES_FILE, episodes)
-    record = dict(first["summary_record"])
-    record.update(state="finished", outcome="ran", shards=count,
-                  seconds=max(float(r["seconds"]) for r in records), summary=summary,
-                  episodes_file=R.EPISODES_FILE)
-    R._write_json(out / R.SUMMARY_FILE, record)
-    for key, path in every.items():  # an earlier job's leftovers
-        if key not in found:
-            path.unlink(missing_ok=True)
-    return record
+    with _merge_lock(out) as mine:
+        if not mine:
+            return None  # the process that finished with this one merges
+        episodes = EP.concatenate_episodes([e for _, e in parts])
+        first = records[0]
+        summary = EP.summarize(episodes, radii=tuple(first["radii"]),
+                               confidence=float(first["confidence"]))
+        R._write_episodes(out / R.EPISODES_FILE, episodes)
+        record = dict(first["summary_record"])
+        record.update(state="finished", outcome="ran", shards=count,
+                      seconds=max(float(r["seconds"]) for r in records), summary=summary,
+                      episodes_file=R.EPISODES_FILE)
+        R._write_json(out / R.SUMMARY_FILE, record)
+        for key, path in every.items():  # an earlier job's leftovers
+            if key not in found:
+                path.unlink(missing_ok=True)
+        return record
