@@ -543,7 +543,7 @@ def test_ik_step_is_the_qp_and_respects_the_joint_bounds(cell, grasped):
 @pytest.mark.parametrize("grasped", [False, True], ids=["free", "grasped"])
 def test_ik_step_without_active_bounds_is_the_exact_optimum(cell, grasped):
     """Ticks whose optimum is inside the bounds take the unconstrained minimiser (one
-    Cholesky solve, ``ik._interior_or_qp``, the branch ``lax.cond`` runs outside vmap): it is
+    Cholesky solve, the first iterate of ``ik._active_set``, outside vmap): it is
     the float64 optimum; a bound pushed onto it sends the tick back to the interior point."""
     rng = np.random.default_rng(11)
     q0 = cell.setup.q_grasp if grasped else cell.setup.q_standby
@@ -582,6 +582,70 @@ def test_ik_step_without_active_bounds_is_the_exact_optimum(cell, grasped):
     assert bool(res2.ok) and np.all(dq2 >= lo2 - 1e-6) and np.all(dq2 <= hi2 + 1e-6)
     x2, objective2 = _ik_reference(cell, q, x_ref + shift, twist, q_ref, dq_ref, grasped)
     assert abs(objective2(dq2) - objective2(x2)) <= 1e-5 * max(1.0, objective2(x2))
+
+
+def _clarabel_box_qp(P, c, lo, hi, eq=None, b=None):
+    """float64 reference of min 1/2 x'Px + c'x, lo <= x <= hi (, eq x = b)."""
+    n = len(c)
+    rows, rhs, cones = [], [], []
+    if eq is not None:
+        rows.append(eq)
+        rhs.append(b)
+        cones.append(clarabel.ZeroConeT(len(b)))
+    rows += [-np.eye(n), np.eye(n)]
+    rhs += [-lo, hi]
+    cones.append(clarabel.NonnegativeConeT(2 * n))
+    st = clarabel.DefaultSettings()
+    st.verbose = False
+    st.tol_feas = st.tol_gap_abs = st.tol_gap_rel = 1e-12
+    sol = clarabel.DefaultSolver(sp.csc_matrix(np.triu(P)), c, sp.csc_matrix(np.vstack(rows)),
+                                 np.concatenate(rhs), cones, st).solve()
+    assert str(sol.status) == "Solved"
+    return np.asarray(sol.x)
+
+
+@pytest.mark.parametrize("equality", [False, True], ids=["bounds", "bounds+grasp"])
+def test_active_set_solves_box_qps_like_clarabel(equality):
+    """The IK's active-set method (``ik._active_set``) against Clarabel in float64 on random
+    QPs shaped like the tick's (14 unknowns, 6 equality rows, several bounds active): it
+    settles on every one (no fall-back to the interior point) at the reference optimum."""
+    rng = np.random.default_rng(21)
+    n, m, count = 14, 6, 24
+    solve = jax.jit(jax.vmap(lambda P, c, lo, hi, e, b: IK._active_set(
+        P, c, lo, hi, e if equality else None, b if equality else None)))
+    Ps, cs, los, his, es, bs = [], [], [], [], [], []
+    for _ in range(count):
+        a = rng.normal(size=(12, n))
+        P = a.T @ a + 0.02 * np.eye(n)
+        x_free = rng.normal(0.0, 1.0, n)
+        lo = -rng.uniform(0.2, 1.0, n)
+        hi = rng.uniform(0.2, 1.0, n)
+        e = rng.normal(size=(m, n))
+        b = e @ np.clip(rng.normal(0.0, 0.2, n), lo, hi)  # a feasible equality
+        Ps.append(P), cs.append(-P @ x_free), los.append(lo), his.append(hi)
+        es.append(e), bs.append(b)
+    args = [np.asarray(v) for v in (Ps, cs, los, his, es, bs)]
+    x, ok = solve(*[jnp.asarray(v, jnp.float32) for v in args])
+    active = 0
+    assert np.all(np.asarray(ok))
+    for i in range(count):
+        ref = _clarabel_box_qp(*(v[i] for v in args[:4]),
+                               *((args[4][i], args[5][i]) if equality else ()))
+        active += int(np.sum((ref <= args[2][i] + 1e-7) | (ref >= args[3][i] - 1e-7)))
+        xi = np.asarray(x[i], float)
+        # float32 against float64: the point within 2e-4, the bounds within 1e-5.
+        np.testing.assert_allclose(xi, ref, atol=2e-4)
+        assert np.all(xi >= args[2][i] - 1e-5) and np.all(xi <= args[3][i] + 1e-5)
+        if equality:
+            np.testing.assert_allclose(args[4][i] @ xi, args[5][i], atol=1e-4)
+    assert active >= 2 * count  # the bounds bite: not the unconstrained case
+    with jax.enable_x64(True):
+        x64, ok64 = solve(*[jnp.asarray(v, jnp.float64) for v in args])
+        assert np.all(np.asarray(ok64))
+        for i in range(count):
+            ref = _clarabel_box_qp(*(v[i] for v in args[:4]),
+                                   *((args[4][i], args[5][i]) if equality else ()))
+            np.testing.assert_allclose(np.asarray(x64[i]), ref, atol=1e-8)
 
 
 def test_ik_step_grasped_pulls_the_pads_back_onto_the_grasp(cell):
