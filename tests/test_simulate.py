@@ -37,6 +37,7 @@ import pytest
 
 from jaxtoss.flight.objects import TossObject
 from jaxtoss.motion import controller as C
+from jaxtoss.motion import estimation as E
 from jaxtoss.robot import dual_tool_kinematics
 from jaxtoss.robot.closure import grasp_error
 from jaxtoss.sim import (
@@ -50,6 +51,7 @@ from jaxtoss.sim import (
     sample_episode,
     simulate,
 )
+from jaxtoss.sim import agent as AG
 
 sys.path.insert(0, str(Path(__file__).parent))
 import scipy_reference as ref  # noqa: E402
@@ -259,6 +261,63 @@ def test_episode_fields_follow_the_conventions(run, reverse):
     assert np.all(np.isfinite(cycle)) and np.all(cycle > 0)
     assert np.all((0 < t_r) & (t_r < t_l) & (t_l < SCENARIO.duration))
     assert _np(run, "status").dtype == np.int32 and _np(run, "in_tray").dtype == bool
+
+
+# --------------------------------------------------------------------------------------------
+# Event-triggered re-plans (KinematicConfig.replan_tolerance).
+
+
+def _agent_with_plan(models, cfg, t, plan_time, ahead, offset=(0.0, 0.0, 0.0)):
+    """An agent at time ``t`` that has seen 1 s of exact frames of the 0.30 m/s tray and holds
+    an OK plan made at ``plan_time`` whose intercept the tray reaches ``ahead`` s after it
+    (the intercept point moved by ``offset``)."""
+    agent = AG.agent_init(models, cfg)
+    times = np.arange(121) / 120.0
+    _, est = E.filter_track(times, _tray(times), cfg.estimator, return_state=True)
+    intercept = _tray(plan_time + ahead) + np.asarray(offset)
+    plan = agent.plan._replace(intercept=agent.plan.intercept._replace(
+        position=jnp.asarray(intercept, jnp.float32), time=jnp.float32(ahead)),
+        start_time=jnp.float32(ahead - 1.0))  # the robot due to start 1 s before
+    return agent._replace(est=est, plan=plan, mplan=agent.mplan._replace(ok=jnp.array(True)),
+                          record=agent.record._replace(ever_planned=jnp.array(True),
+                                                       plan_time=jnp.float32(plan_time)))
+
+
+def test_a_due_replan_is_skipped_while_the_plan_still_predicts_the_target(models):
+    cfg = KinematicConfig(replan_tolerance=0.003)
+    t = 1.0
+
+    def replans(agent, tol=0.003):
+        c = dataclasses.replace(cfg, replan_tolerance=tol)
+        return bool(AG.replan_request(agent, models.setup.q_standby, t, models, c).usable)
+
+    on_path = _agent_with_plan(models, cfg, t, plan_time=0.5, ahead=2.0)
+    assert int(on_path.tick) == 0  # period 0: a re-plan is due
+    assert not replans(on_path)  # the estimate at 2.5 s meets the intercept: skipped
+    assert replans(on_path, tol=0.0)  # tolerance 0: re-plan whenever due
+    # The intercept 1 cm off the path (across or along the belt): the plan is stale.
+    for off in [(0.01, 0.0, 0.0), (0.0, 0.01, 0.0)]:
+        assert replans(_agent_with_plan(models, cfg, t, 0.5, 2.0, off))
+    assert not replans(_agent_with_plan(models, cfg, t, 0.5, 2.0, (0.002, 0.0, 0.0)))
+    # The intercept time has passed; no OK plan; not due (period 1 while the start is far).
+    assert replans(_agent_with_plan(models, cfg, t, plan_time=-1.5, ahead=2.0))
+    assert replans(on_path._replace(mplan=on_path.mplan._replace(ok=jnp.array(False))))
+    assert not replans(on_path._replace(tick=jnp.int32(cfg.replan_period)), tol=0.0)
+    # Holding the box with the intercept lost: always re-plans.
+    lost = on_path._replace(ctrl=on_path.ctrl._replace(phase=jnp.int32(Phase.TRANSPORT),
+                                                       alpha=jnp.float32(0.0)))
+    assert replans(lost)
+
+
+def test_episodes_count_their_replans(run, reverse):
+    for ep in (run, reverse):
+        r = _np(ep, "replans")
+        assert r.dtype == np.int32 and np.all(r >= 1)
+    # At most one a 10 Hz period before the release.
+    periods = np.floor(_np(run, "release_time") / (20 * DT)) + 1
+    assert np.all(_np(run, "replans") <= periods), (_np(run, "replans"), periods)
+    with pytest.raises(ValueError, match="^replan_tolerance:"):
+        KinematicConfig(replan_tolerance=float("nan"))
 
 
 # --------------------------------------------------------------------------------------------

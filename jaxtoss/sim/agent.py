@@ -20,7 +20,11 @@ the loop, and only while in standby: the robot commits to the plan when it leave
 (the paper's adaptation, beta and alpha, then absorbs the target's perturbations), except
 while it holds the box before the stroke and the target no longer approaches the committed
 intercept (pulled back, or past it): then it re-plans at 10 Hz and takes the first OK plan.
-While the start is far (more than ``replan_lookahead`` ahead) it re-plans at 1 Hz only. Why
+While the start is far (more than ``replan_lookahead`` ahead) it re-plans at 1 Hz only. A
+due re-plan is skipped while the plan in force still predicts the target (event-triggered
+re-planning): the current estimate, extrapolated to the plan's intercept time, passes within
+``replan_tolerance`` of the plan's intercept point (a re-plan from the same path would return
+the same toss, and the controller times the release from the current estimate anyway). Why
 inside jit: whole batches of episodes run as one program (``jax.vmap`` on a GPU, ``lax.map``
 on a CPU, where each episode skips the work it does not need); a host-side re-plan would
 stop every episode at every period and serialise them. Under ``jax.vmap`` the re-plan's
@@ -94,6 +98,12 @@ class KinematicConfig:
         this time, or has no usable plan (s)...
       slow_replan_every: ... otherwise every this many periods (the target is far: the plan
         cannot change the robot's motion yet; 10: 1 Hz).
+      replan_tolerance: a due re-plan in standby is skipped while the current estimate,
+        extrapolated at constant velocity to the plan's intercept time, lies within this
+        distance of the plan's intercept point (m; 0, the default: re-plan whenever due).
+        Measured (docs/benchmarks.md): 3 mm adopts 5 re-plans an episode instead of 6, 5 mm
+        3.7, for a mean landing error of 2.3 / 2.8 mm instead of 1.9.
+        Re-plans with the box held (a lost intercept) are never skipped.
       strategy: ``"toss"`` (``plan_kernel``) or ``"place"`` (the pick-and-place baseline of
         Sec. 7.3, ``jaxtoss.planning.placement.place_kernel``: the same phases, the box
         carried over the intercept and released at the tray's velocity).
@@ -108,6 +118,7 @@ class KinematicConfig:
     replan_period: int = 20
     replan_lookahead: float = 0.5
     slow_replan_every: int = 10
+    replan_tolerance: float = 0.0
     strategy: str = "toss"
     place: PL.PlaceConfig = PL.PlaceConfig()
 
@@ -117,8 +128,9 @@ class KinematicConfig:
         for name in ("replan_period", "slow_replan_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)!r}")
-        if not self.replan_lookahead >= 0:
-            raise ValueError(f"replan_lookahead: expected >= 0, got {self.replan_lookahead!r}")
+        for name in ("replan_lookahead", "replan_tolerance"):
+            if not float(getattr(self, name)) >= 0:  # also refuses nan
+                raise ValueError(f"{name}: expected >= 0, got {getattr(self, name)!r}")
 
 
 class Models(NamedTuple):
@@ -147,6 +159,7 @@ class Record(NamedTuple):
       back: () time it was back at standby (DONE) after leaving.
       ever_planned: () bool, a re-plan ran at least once.
       plan_time: () when the plan in force was made.
+      replans: () int32 re-plans adopted (``KinematicConfig.replan_tolerance`` skips some).
     """
 
     released: jax.Array
@@ -159,6 +172,7 @@ class Record(NamedTuple):
     back: jax.Array
     ever_planned: jax.Array
     plan_time: jax.Array
+    replans: jax.Array
 
 
 class AgentState(NamedTuple):
@@ -207,7 +221,7 @@ def agent_init(models: Models, cfg: KinematicConfig) -> AgentState:
     ctrl0 = C.init_controller(blank_mplan, models.setup.q_standby)
     est0 = E.init(cfg.estimator, dtype=dtype)
     rec0 = Record(jnp.zeros((), bool), inf, zero3, zero3, zero3, zero3, inf, inf,
-                  jnp.zeros((), bool), jnp.zeros((), dtype))
+                  jnp.zeros((), bool), jnp.zeros((), dtype), jnp.int32(0))
     return AgentState(jnp.int32(0), ctrl0, est0, blank_plan, blank_mplan, rec0)
 
 
@@ -271,7 +285,13 @@ def replan_request(agent: AgentState, q, t, models: Models, cfg: KinematicConfig
     # 10 Hz (the controller adopts an OK plan; ``ControllerConfig.replan_alpha``).
     lost = (ctrl.phase == C.Phase.TRANSPORT) & (
         (ctrl.alpha < cfg.controller.replan_alpha) | ctrl.late)
-    usable = (waiting & due | lost) & (estimate.status == E.EstimatorStatus.OK)
+    # The plan in force still predicts the target: the estimate at the plan's intercept
+    # time (constant velocity) passes within replan_tolerance of its intercept point.
+    ahead = rec.plan_time + plan.intercept.time - t
+    drift = jnp.linalg.norm(estimate.position + estimate.velocity * ahead
+                            - plan.intercept.position)
+    holds = agent.mplan.ok & rec.ever_planned & (ahead > 0) & (drift <= cfg.replan_tolerance)
+    usable = (waiting & due & ~holds | lost) & (estimate.status == E.EstimatorStatus.OK)
     # Warm start from the last plan's release configuration while it holds the box.
     warm = (plan.release.status != ReleaseStatus.BAD_START) & jnp.all(
         jnp.isfinite(plan.release.q)) & rec.ever_planned
@@ -302,7 +322,8 @@ def replan_commit(agent: AgentState, request: ReplanRequest, plan: P.TossPlan,
 
     rec = agent.record
     record = rec._replace(ever_planned=rec.ever_planned | keep,
-                          plan_time=jnp.where(keep, request.time, rec.plan_time))
+                          plan_time=jnp.where(keep, request.time, rec.plan_time),
+                          replans=rec.replans + keep.astype(jnp.int32))
     return agent._replace(plan=pick(plan, agent.plan), mplan=pick(mplan, agent.mplan),
                           record=record)
 
@@ -407,5 +428,5 @@ def agent_act(agent: AgentState, q, dq, t, models: Models, cfg: KinematicConfig)
         planned_velocity=jnp.where(rel, state.plan.release_velocity, r.planned_velocity),
         started=jnp.where(left & jnp.isinf(r.started), t, r.started),
         back=jnp.where(home, t, r.back),
-        ever_planned=r.ever_planned, plan_time=r.plan_time)
+        ever_planned=r.ever_planned, plan_time=r.plan_time, replans=r.replans)
     return agent._replace(tick=agent.tick + 1, ctrl=state, record=record), cmd

@@ -142,6 +142,8 @@ class Episodes(NamedTuple):
       landing_time: (E,) time of the landing (s).
       cycle_time: (E,) from the robot leaving standby to its return there (s).
       trace: None, or a ``Trace`` of a few episodes.
+      replans: (E,) int32 the re-plans the agent adopted (every backend fills it; None only
+        in ``Episodes`` made by hand).
 
     Physics outcomes (``backend="mujoco"`` / ``"mjx"``; None on the kinematic backend, which
     has no contact, no torque and no rest):
@@ -179,6 +181,7 @@ class Episodes(NamedTuple):
     energy: jax.Array | None = None
     sim_time: jax.Array | None = None
     grasp_slip: jax.Array | None = None
+    replans: jax.Array | None = None
 
 
 #: The fields only the physics backends fill (None on the kinematic one).
@@ -404,7 +407,8 @@ def summarize(episodes: Episodes, *, radii: Sequence[float] = (0.05, 0.10),
       exists (``ReleaseAccuracy``)); with the physics fields (else None):
       ``rests_in_tray`` (``count``, ``fraction``, ``ci``), ``impact_speed``, ``landing_gap``
       (distribution of its norm), ``energy``, ``sim_time`` and ``grasp_slip``
-      (distributions over the episodes where they are finite); ``confidence``.
+      (distributions over the episodes where they are finite); ``replans`` (distribution
+      of the re-plans adopted per episode; None without the field); ``confidence``.
 
     Raises:
       ValueError: no episodes, bad shapes, or a confidence outside (0, 1).
@@ -460,8 +464,12 @@ def summarize(episodes: Episodes, *, radii: Sequence[float] = (0.05, 0.10),
                 continue
             x = np.asarray(getattr(episodes, name), dtype=float).ravel()
             physics[name] = _distribution(x[np.isfinite(x)], confidence)
+    replans = None
+    if episodes.replans is not None:
+        replans = _distribution(np.asarray(episodes.replans, dtype=float).ravel(), confidence)
     return {
         **physics,
+        "replans": replans,
         "count": n,
         "status_counts": counts,
         "landed": int(landed.sum()),
@@ -500,7 +508,7 @@ def concatenate_episodes(parts: Sequence[Episodes]) -> Episodes:
         if name == "trace":
             continue
         present = [getattr(p, name) is not None for p in parts]
-        if name in PHYSICS_FIELDS and not any(present):
+        if (name in PHYSICS_FIELDS or name == "replans") and not any(present):
             fields[name] = None
             continue
         if not all(present):

@@ -137,7 +137,7 @@ def episode(scenario: S.Scenario, models: Models, key, cfg: KinematicConfig, tra
                      jnp.where(r.released, r.release_velocity, inf),
                      jnp.where(r.released, r.planned_position, inf),
                      jnp.where(r.released, r.planned_velocity, inf),
-                     r.release_time, t_land, cycle)
+                     r.release_time, t_land, cycle, replans=r.replans)
     if trace:
         traces = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:])[:n_ticks], traces)
         return ep, traces

@@ -408,4 +408,4 @@ def finish(scenario: S.Scenario, models: AG.Models, cfg: PhysicsConfig, agent: A
         jnp.where(rel_ok, mon.release_time, inf), jnp.where(landed, mon.landing_time, inf),
         cycle, None, rests, jnp.where(landed, mon.impact_speed, inf), gap, energy,
         agent.tick.astype(dtype) * scenario.control_dt,
-        jnp.where(rel_ok, mon.grasp_slip, inf).astype(dtype))
+        jnp.where(rel_ok, mon.grasp_slip, inf).astype(dtype), r.replans)
