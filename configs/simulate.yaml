@@ -27,6 +27,7 @@ figures:
   fig22: sim_fig22_error_histograms.png    # when both adaptation flags were run
 docs_dir: docs/figures        # copies of the PNGs; null: none
 compilation_cache: ${oc.env:JAXTOSS_CACHE_DIR,"~/.cache/jaxtoss/jax"}  # null: none
+cpu_devices: auto             # JAX CPU devices: auto = one per core (a batch's episodes split over them); 1: one
 
 hydra:
   run:

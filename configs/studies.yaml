@@ -14,6 +14,7 @@ x64: false                    # float64
 force: false                  # run finished jobs again
 results_dir: outputs/studies  # experiments/collect.py gathers what is below it
 compilation_cache: ${oc.env:JAXTOSS_CACHE_DIR,"~/.cache/jaxtoss/jax"}  # null: none
+cpu_devices: auto             # JAX CPU devices: auto = one per core (a batch's episodes split over them); 1: one
 
 hydra:
   run:
@@ -26,7 +27,7 @@ hydra:
       override_dirname:
         # what does not decide the numbers, or names the folder above, stays out of its name
         exclude_keys: [study, backend, simulator, force, results_dir, batch_size, method, x64,
-                       compilation_cache, hydra/launcher, hydra.launcher.n_jobs,
+                       compilation_cache, cpu_devices, hydra/launcher, hydra.launcher.n_jobs,
                        hydra.launcher.timeout_min, hydra.launcher.partition,
                        hydra.launcher.gpus_per_node]
   callbacks:

@@ -11,7 +11,9 @@ Rows, in one process:
 * episodes of ``Scenario()`` (the paper's constant 0.30 m/s trial) through ``simulate``:
   compile + first batch, then ``--episodes`` per batch, as episodes per minute, per method
   (``map`` on a CPU, ``vmap`` on a GPU by default); goal >= 1,000 per minute on a CPU and
-  >= 1e5 per minute on one GPU.
+  >= 1e5 per minute on one GPU. On a CPU the batch runs on one JAX device per core
+  (``jaxtoss.parallel.use_cpu_cores``; ``--cpu-devices 1``: one device, one core), and
+  ``--replan-tolerance`` sets ``KinematicConfig.replan_tolerance`` (m).
 
     python experiments/bench_episodes.py                              # CPU
     python experiments/bench_episodes.py --episodes 20000 --methods vmap   # GPU
@@ -30,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 from _common import device_name
 
-from jaxtoss import sim
+from jaxtoss import parallel, sim
 from jaxtoss.motion import controller as C
 from jaxtoss.motion import estimation as E
 from jaxtoss.planning import planner as P
@@ -96,13 +98,21 @@ def main():
     ap.add_argument("--methods", default=None, help="comma-separated of map,vmap")
     ap.add_argument("--repeats", type=int, default=200, help="timed calls per tick row")
     ap.add_argument("--no-ticks", action="store_true", help="skip the tick rows")
+    ap.add_argument("--cpu-devices", default="auto",
+                    help="JAX CPU devices: 'auto' (one per core) or a count")
+    ap.add_argument("--replan-tolerance", type=float, default=0.0,
+                    help="KinematicConfig.replan_tolerance (m)")
     args = ap.parse_args()
+    cores = parallel.use_cpu_cores(args.cpu_devices if args.cpu_devices == "auto"
+                                   else int(args.cpu_devices))
     methods = (args.methods or ("vmap" if jax.default_backend() == "gpu" else "map")).split(",")
     scenario = sim.Scenario()
-    cfg = sim.KinematicConfig()
+    cfg = sim.KinematicConfig(replan_tolerance=args.replan_tolerance)
     models = sim.prepare_models(scenario, cfg)
     print(f"device: {device_name()}, jax {jax.__version__}, "
-          f"{jnp.zeros(()).dtype}, scenario duration {scenario.duration} s")
+          f"{jnp.zeros(()).dtype}, scenario duration {scenario.duration} s, "
+          f"{len(jax.local_devices())} device(s) ({cores} CPU), replan_tolerance "
+          f"{cfg.replan_tolerance} m")
     print("| case | value |")
     print("|---|---:|")
     if not args.no_ticks:
@@ -119,9 +129,11 @@ def main():
         jax.block_until_ready(ep.status)
         seconds = time.perf_counter() - t0
         ok = float(np.mean(np.asarray(ep.status) == 0))
+        replans = float(np.mean(np.asarray(ep.replans)))
         print(f"| episodes, {method}, compile + first batch of {args.episodes} | {first:.1f} s |")
         print(f"| episodes, {method}, batch of {args.episodes} | {seconds:.2f} s = "
-              f"**{args.episodes / seconds * 60:.0f} per minute** (OK {ok:.2f}) |", flush=True)
+              f"**{args.episodes / seconds * 60:.0f} per minute** (OK {ok:.2f}, "
+              f"{replans:.2f} re-plans an episode) |", flush=True)
 
 
 if __name__ == "__main__":

@@ -51,6 +51,9 @@ def main(cfg: DictConfig) -> None:
     from _common import ROOT, use_x64
     from study import enable_compilation_cache
 
+    from jaxtoss import parallel
+
+    parallel.use_cpu_cores(cfg.get("cpu_devices", "auto"))  # before any JAX operation
     use_x64(cfg.x64)
     enable_compilation_cache(cfg.compilation_cache)
     import jax

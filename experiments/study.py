@@ -82,7 +82,11 @@ def main(cfg: DictConfig) -> str:
     from jaxtoss import parallel
 
     shard = None
-    if parallel.initialize_distributed():
+    distributed = parallel.initialize_distributed()
+    # One JAX device per core on a CPU (before any JAX operation): a batch's episodes run
+    # on every core (jaxtoss.parallel.use_cpu_cores).
+    parallel.use_cpu_cores(cfg.get("cpu_devices", "auto"))
+    if distributed:
         import jax
 
         shard = (jax.process_index(), jax.process_count())

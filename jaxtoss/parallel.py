@@ -24,6 +24,12 @@ release batches, workspace labelling, simulated episodes):
   not exchange arrays: batch work needs no collective.
 
 With one device ``shard_apply`` calls ``fn`` directly, so nothing changes for the common case.
+
+* On a CPU, JAX makes one device by default, and an episode batch under ``lax.map`` runs its
+  episodes one after the other on one core. ``use_cpu_cores()`` (before any JAX operation)
+  gives JAX one CPU device per core, so every ``shard_apply`` (``jaxtoss.sim.simulate`` among
+  them) runs one shard per core: kinematic episodes 3x faster on the 2-core dev machine
+  (docs/benchmarks.md). The apps call it (``cpu_devices`` in their configs).
 """
 
 from __future__ import annotations
@@ -40,10 +46,35 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 __all__ = ["AXIS", "batch_mesh", "device_list", "initialize_distributed", "merge_shards",
-           "process_slice", "shard_apply"]
+           "process_slice", "shard_apply", "use_cpu_cores"]
 
 AXIS = "batch"
 """The name of the mesh axis that batches are split over."""
+
+
+def use_cpu_cores(count: int | str | None = None) -> int:
+    """Give JAX ``count`` CPU devices (one per core this process may use when None or
+    ``"auto"``); the number of CPU devices in use.
+
+    Call it before any JAX operation: JAX fixes its devices when its backends start. Called
+    later it changes nothing and says so (a ``RuntimeWarning``).
+
+    Raises:
+      ValueError: a count below 1, or not an int, None or "auto".
+    """
+    import warnings  # noqa: PLC0415 (only here)
+
+    if count is None or count == "auto":
+        count = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
+            else (os.cpu_count() or 1)
+    if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
+        raise ValueError(f"cpu_devices: expected an int >= 1, None or 'auto', got {count!r}")
+    try:
+        jax.config.update("jax_num_cpu_devices", int(count))
+    except RuntimeError:
+        warnings.warn(f"use_cpu_cores({count}): JAX's backends have started already; it keeps "
+                      f"{len(jax.devices('cpu'))} CPU device(s)", RuntimeWarning, stacklevel=2)
+    return len(jax.devices("cpu"))
 
 
 def device_list(devices=None) -> list:

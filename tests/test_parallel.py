@@ -20,6 +20,7 @@ import socket
 import subprocess
 import sys
 
+import jax
 import numpy as np
 import pytest
 
@@ -169,3 +170,24 @@ def test_bad_arguments_are_refused():
     with pytest.raises(ValueError, match="num_processes"):
         parallel.initialize_distributed("localhost:1")
     assert parallel.initialize_distributed() is False  # one process: nothing to start
+
+
+def test_use_cpu_cores_gives_one_device_per_core_before_jax_starts():
+    """In a fresh process: 3 CPU devices when asked before any JAX operation, a warning and
+    no change once JAX has started; here (JAX started) it only warns."""
+    code = ("import warnings, jax; from jaxtoss import parallel\n"
+            "n = parallel.use_cpu_cores(3)\n"
+            "with warnings.catch_warnings(record=True) as w:\n"
+            "    warnings.simplefilter('always')\n"
+            "    m = parallel.use_cpu_cores(2)\n"
+            "print(n, m, len(w), len(jax.local_devices()))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env={**os.environ, "JAX_PLATFORMS": "cpu"}, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["3", "3", "1", "3"], out.stdout
+    cpus = len(jax.devices("cpu"))  # JAX has started in this process (else it starts now)
+    with pytest.warns(RuntimeWarning, match="started already"):
+        assert parallel.use_cpu_cores("auto") == cpus
+    for bad in (0, -1, 1.5, True, "all"):
+        with pytest.raises(ValueError, match="cpu_devices"):
+            parallel.use_cpu_cores(bad)

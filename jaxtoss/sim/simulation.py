@@ -162,9 +162,10 @@ def simulate(scenario: S.Scenario | None = None, *, backend: str = "kinematic",
         carried over the tray and released at its velocity); replaces ``config.strategy``
         when given.
       devices: the episodes of a batch split over these devices (``jaxtoss.parallel``: None
-        the default device, an int the first that many local devices, or a list; the
-        kinematic and MJX backends; the results equal one device's). MuJoCo C runs on the
-        host: use ``threads``.
+        every local device, an int the first that many, or a list; the kinematic and MJX
+        backends; the results equal one device's). On a CPU JAX has one device unless
+        ``jaxtoss.parallel.use_cpu_cores()`` ran first: then the episodes run on every core.
+        MuJoCo C runs on the host: use ``threads``.
 
     Returns:
       ``Episodes`` over the ``n_episodes`` episodes (its ``trace`` None when ``n_trace`` is 0).
