@@ -202,12 +202,9 @@ def _active_set(P, c, lo, hi, eq=None, b=None, iterations: int = 42):
     inf = jnp.asarray(jnp.inf, dtype)
     idx = jnp.arange(n)
 
-    def solve(active, sign, top, bottom, middle):
-        return _solve_active(P, eq, active, sign, top, middle, bottom)
-
     none = jnp.zeros(n, bool)
     ones = jnp.ones(n, dtype)
-    x0 = solve(none, ones, -c, jnp.zeros(n, dtype), rhs_eq)[0]
+    x0 = _solve_active(P, eq, none, ones, -c, rhs_eq, jnp.zeros(n, dtype))[0]
     # State: x, multipliers u (n,), active (n,), sign (n,: +1 lower, -1 upper), the bound p
     # being added (-1: none) with its sign and multiplier, iteration, failed.
     state = (x0, jnp.zeros(n, dtype), none, ones, jnp.int32(-1), jnp.ones((), dtype),
@@ -226,7 +223,7 @@ def _active_set(P, c, lo, hi, eq=None, b=None, iterations: int = 42):
         ps = jnp.where(choose, jnp.where(below[q] >= above[q], 1.0, -1.0).astype(dtype), ps)
         up = jnp.where(choose, 0.0, up)
         n_p = jnp.where(idx == p, ps, 0.0).astype(dtype)
-        z, r = solve(active, sign, n_p, jnp.zeros(n, dtype), zero_eq)  # H n_p, N* n_p
+        z, r = _solve_active(P, eq, active, sign, n_p, zero_eq, jnp.zeros(n, dtype))  # H n_p
         ratio = jnp.where(active & (r > tol), u / jnp.where(r > tol, r, 1.0), inf)
         drop = jnp.argmin(ratio)
         t1 = ratio[drop]
@@ -258,7 +255,7 @@ def _active_set(P, c, lo, hi, eq=None, b=None, iterations: int = 42):
 
     def polish(_):  # the optimum of the final active set, and its multipliers
         target = jnp.where(sign > 0, lo, -hi)
-        return solve(active, sign, -c, jnp.where(active, target, 0.0), rhs_eq)
+        return _solve_active(P, eq, active, sign, -c, rhs_eq, jnp.where(active, target, 0.0))
 
     x, w = jax.lax.cond(jnp.any(active), polish, lambda _: (x_end, jnp.zeros(n, dtype)),
                         None)
