@@ -706,3 +706,65 @@ def test_jit_equals_eager_for_one_tick(cell):
                             jax.tree_util.tree_leaves(eager), strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6,
                                    err_msg=jax.tree_util.keystr(path))
+
+
+@pytest.mark.parametrize("follow", [0.0, 0.05])
+def test_follow_through_moves_the_pads_with_the_free_box_while_they_open(cell, follow):
+    """``follow_through``: for that long after the release the pads move with the free box
+    (their mean velocity the planned release velocity minus ``g t``) while they move apart,
+    reaching ``open_speed`` along the line between them within the acceleration limits (the
+    default retract closes them on the box for the first ticks); then,
+    and with the default 0 at once, the retract DS commands what it commands without a
+    follow-through. Reference: the pads' velocities ``J_e dq`` of the commands, integrated
+    explicitly from the release state, against the box's free fall from the plan's release
+    velocity (drag left out: 0.02 m/s^2 here), and the ticks of the default controller."""
+    cfg = C.ControllerConfig(follow_through=follow, open_speed=0.3)
+    mp = cell.mp
+    last = int(mp.stroke.length) - 1
+    q = jnp.asarray(mp.stroke.q[last])
+    state = _standby(cell)._replace(
+        phase=jnp.int32(Phase.RETRACT), released=jnp.asarray(True), plan=mp,
+        release_time=jnp.float32(1.0), dq_prev=jnp.asarray(mp.dq_release))
+    far = _estimate(np.asarray(mp.intercept) + np.array([0.0, -1.0, 0.0]))
+    v_box = np.asarray(mp.release_velocity, float)
+    n = int(round(follow / DT))  # ticks of the follow-through
+    mean_error, plain_error, opening = [], [], []
+    for k in range(1, n + 4):
+        tools = dual_tool_kinematics(cell.robot, q)
+        pads = np.asarray(tools.position, float)
+        axis = (pads[1] - pads[0]) / np.linalg.norm(pads[1] - pads[0])
+        args = (q, jnp.zeros(14, jnp.float32), far, mp, jnp.float32(1.0 + k * DT), cell.robot,
+                cell.setup)
+        _, plain = _step(state, *args)  # the default controller: retract at once
+        state, cmd = _step(state, *args, cfg)
+        assert int(cmd.phase) == Phase.RETRACT and int(cmd.status) == Status.OK
+        dq = np.asarray(cmd.dq, float)
+        if k > n:
+            np.testing.assert_allclose(dq, np.asarray(plain.dq), atol=1e-6)
+        v_l = np.asarray(tools.jacobian[0][:3], float) @ dq[:7]
+        v_r = np.asarray(tools.jacobian[1][:3], float) @ dq[7:]
+        v_free = v_box - np.array([0.0, 0.0, 9.81 * k * DT])
+        mean_error.append(np.linalg.norm(0.5 * (v_l + v_r) - v_free))
+        pl = np.asarray(plain.dq, float)
+        plain_error.append(np.linalg.norm(0.5 * (np.asarray(tools.jacobian[0][:3]) @ pl[:7]
+                                                 + np.asarray(tools.jacobian[1][:3]) @ pl[7:])
+                                          - v_free))
+        opening.append((v_r - v_l) @ axis)
+        q = q + DT * cmd.dq
+    mean_error, plain_error, opening = map(np.array, (mean_error, plain_error, opening))
+    if follow:
+        # within the acceleration limits the arms follow the box within 4 cm/s (measured 1-3.5
+        # over the 50 ms), less than half the default's mismatch (measured 6-13 cm/s: it
+        # slows the pads and closes them on the box, by 4.5-9 cm/s)
+        assert np.all(mean_error[:n] < 0.04), mean_error[:n]
+        assert np.all(mean_error[:n] < 0.5 * plain_error[:n]), (mean_error, plain_error)
+        assert abs(opening[n - 1] - 0.3) < 0.01, opening[:n]
+        assert np.all(np.diff(opening[:n]) > -1e-3), opening[:n]  # it opens, never closes
+    else:
+        assert mean_error[0] > 0.02, mean_error  # the retract slows the pads at once
+
+
+def test_follow_through_settings_are_checked():
+    for name in ("follow_through", "open_speed"):
+        with pytest.raises(ValueError, match=name):
+            C.ControllerConfig(**{name: -0.1})

@@ -11,6 +11,8 @@
 #     study.factor=physics.drag study.level=0,1,2
 #   python experiments/study.py -m +study=sensitivity backend=mujoco \
 #     study.factor=physics.grasp study.level=0,1
+#   python experiments/study.py -m +study=sensitivity backend=mujoco study.physics.grasp=contact \
+#     study.factor=kinematic.controller.follow_through study.level=0,1
 # and the planner's own choices (any backend; each sets both planners, factor_paths):
 #   python experiments/study.py -m +study=sensitivity \
 #     study.factor=map_refine,qp_backend study.level=0,1
@@ -29,6 +31,9 @@ factors:
   physics.perturb.release_jitter: [0.0, 0.0025, 0.005, 0.01] # s, half-range of the release
   physics.drag: [paper, mujoco, none]  # the drag law: Eq. 7 as a force, MuJoCo's fluid, none
   physics.grasp: [weld, contact]       # the weld, or the pads' friction (MuJoCo C only)
+  # s, the hands' follow-through after the release (what the contact grasp needs, with
+  # study.physics.grasp=contact; docs/simulation.md)
+  kinematic.controller.follow_through: [0.0, 0.08]
   # The planner (both of the agent's planners, through factor_paths):
   map_refine: [0, 2]         # Gauss-Newton steps of the release on the exact landing error
                              # (0: the throwing map's velocity as it is, Eq. 9; 2: the default)

@@ -19,7 +19,8 @@ TRANSPORT     the box, held (``J_rel dq = -k e``), carried by a linear DS to the
 TOSS          the stroke played forward (joint-space reference with feedback): it passes
               through the planned release state exactly; beta is frozen (the paper's option)
 RELEASE       the tick the box leaves the pads, with the planned release velocity
-RETRACT       ``ds.retract_ds`` back to standby, within the acceleration limits
+RETRACT       ``ds.retract_ds`` back to standby, within the acceleration limits (after the
+              optional follow-through: the pads follow the free box while they open)
 DONE          at standby
 ============  ==============================================================================
 
@@ -53,6 +54,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxtoss._precision import highest_precision
+from jaxtoss.flight.projectile import GRAVITY
 from jaxtoss.motion import adaptation as A
 from jaxtoss.motion import ds as D
 from jaxtoss.motion.estimation import EstimatorStatus, TargetEstimate
@@ -148,6 +150,12 @@ class ControllerConfig:
       limit_tol: a measured joint beyond its position limit by more than this is an invalid
         state (zero command); closer, the IK's bounds send it back inside (rad: a tracking
         overshoot of the limit is not a fault).
+      follow_through: for this long after the release the pads follow the free box (its
+        planned release velocity, then its fall under gravity) while they open at
+        ``open_speed``, then retract (s; 0: retract at once, the default). A friction grasp
+        needs it: hands that slow down while they still touch the box drag it with them
+        (docs/simulation.md).
+      open_speed: speed at which the pads move apart during the follow-through (m/s).
       adaptation: apply beta and alpha (False: beta = 1, alpha = 1, the paper's baseline).
       ik: ``IKConfig``.
       ds: ``DSConfig``.
@@ -171,6 +179,8 @@ class ControllerConfig:
     stroke_gain: float = 20.0
     done_tol: float = 0.01
     limit_tol: float = 0.02
+    follow_through: float = 0.0
+    open_speed: float = 0.3
     adaptation: bool = True
     ik: IKConfig = IKConfig()
     ds: D.DSConfig = D.DSConfig()
@@ -181,6 +191,10 @@ class ControllerConfig:
                      "arrive_joint_tol", "stroke_gain", "done_tol", "limit_tol"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ControllerConfig.{name}: must be > 0, "
+                                 f"got {getattr(self, name)!r}")
+        for name in ("follow_through", "open_speed"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"ControllerConfig.{name}: must be >= 0, "
                                  f"got {getattr(self, name)!r}")
         if abs(self.ik.dt - self.dt) > 1e-12:
             raise ValueError("ControllerConfig.ik.dt must equal dt")
@@ -536,10 +550,28 @@ def controller_step(state: ControllerState, q, dq, estimate: TargetEstimate, pla
         tools.jacobian[0])], axis=1), jnp.concatenate([jnp.zeros_like(tools.jacobian[1]),
                                                        tools.jacobian[1]], axis=1)])
     t_des = jnp.where(in_toss, j_e @ dq_target, t_des)
+    # Follow-through: the pads go on with the free box's motion (its release velocity, then
+    # its fall: gravity) while they open along the line between them, so that no pad slows
+    # the box down while it still touches it.
+    since = time - state.release_time
+    following = (P_ == P.RETRACT) & state.released & (since < cfg.follow_through)
+    axis = pads[1] - pads[0]
+    axis = axis / jnp.maximum(jnp.linalg.norm(axis), 1e-9)
+    v_free = mp.release_velocity - jnp.asarray([0.0, 0.0, GRAVITY], dtype) * jnp.where(
+        following, since, 0.0)
+    lin_follow = v_free + 0.5 * cfg.open_speed * jnp.stack([-axis, axis])
+    t_follow = twist(lin_follow, jnp.zeros_like(lin_follow))
+    # The joint velocity nearest the release's that realises it, as the IK's steering, so
+    # that steering and task agree.
+    dq_follow = mp.dq_release + j_e.T @ jnp.linalg.solve(
+        j_e @ j_e.T + 1e-6 * jnp.eye(12, dtype=dtype), t_follow - j_e @ mp.dq_release)
+    t_des = jnp.where(following, t_follow, t_des)
     q_ref = jnp.where(moving_reach, setup.q_grasp, setup.q_standby)
     q_ref = jnp.where(P_ == P.TRANSPORT, jnp.where(alpha > 0.5, q0, setup.q_grasp), q_ref)
     q_ref = jnp.where(in_toss, q_ref_stroke, q_ref)
+    q_ref = jnp.where(following, q_safe, q_ref)
     dq_ff = jnp.where(in_toss, dq_target - cfg.ik.null_gain * (q_ref_stroke - q_safe), 0.0)
+    dq_ff = jnp.where(following, dq_follow, dq_ff)
     held = grasped | (P_ == P.RELEASE)
     # The grab is an impact: the pads' relative velocity vanishes at contact (the
     # acceleration limits of that tick are measured from the rigid part of the motion).
