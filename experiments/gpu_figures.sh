@@ -1,0 +1,53 @@
+#!/usr/bin/env bash
+# The GPU figures owed by issues 12, 13 and 15, in three parts of under 10 minutes each (one
+# lent-device call each), every step bounded by its own timeout so one stall loses one row.
+#   bash experiments/gpu_figures.sh a|b|c [out_dir]     # SMALL=1: tiny sizes, a CPU check
+# a: planning kernels (precision default vs highest, release states 1e5, map batches, EM vs
+#    scikit-learn); b: episodes (kinematic vmap 4096, MuJoCo C threads and MJX 1e3/1e4);
+# c: tossable-workspace labelling of 1e5 points and the fit. Logs and JSON go to out_dir.
+set -u
+part=${1:?a, b or c}
+out=${2:-${OUT:-gpu_out}}
+mkdir -p "$out"
+cd "$(dirname "$0")/.."
+export PYTHONUNBUFFERED=1
+small=${SMALL:-0}
+log="$out/$part.log"
+step() {
+  local t=$1; shift
+  echo "=== $(date +%T) [$t s] $*" | tee -a "$log"
+  timeout "$t" "$@" 2>&1 | grep -v -E "^\s*$|UserWarning|warnings.warn" | tee -a "$log"
+  echo "=== rc ${PIPESTATUS[0]}" | tee -a "$log"
+}
+command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,memory.total,driver_version \
+  --format=csv | tee -a "$log"
+E=experiments
+case "$part$small" in
+  a0)
+    step 200 python3 $E/bench_precision.py --n-shoot 20000 --repeats 3 --json "$out/precision.json"
+    step 170 python3 $E/bench_release.py --n 100000 --single 1 --backends jax --no-paper
+    step 45 python3 $E/bench_throwing_map.py --batches 100000,1000000,10000000 --calls 200 \
+      --repeats 3 --json "$out/map.json"
+    step 120 python3 $E/bench_mixture.py --bic "" --json "$out/em.json" ;;
+  a1)
+    step 300 python3 $E/bench_precision.py --small --json "$out/precision.json"
+    step 120 python3 $E/bench_release.py --n 64 --single 2 --backends jax --no-paper
+    step 60 python3 $E/bench_throwing_map.py --batches 1000 --calls 50 --repeats 2 \
+      --json "$out/map.json"
+    step 200 python3 $E/bench_mixture.py --n 5000 --k 4 --true-k 4 --bic "" --gmr-batch 1000 \
+      --json "$out/em.json" ;;
+  b0)
+    step 230 python3 $E/bench_episodes.py --episodes 4096 --methods vmap --no-ticks --cpu-devices 1
+    step 345 python3 $E/bench_sim.py --mjx-batch 1000,10000 --threads 1,16 --mujoco-episodes 32 \
+      --method vmap ;;
+  b1)
+    step 400 python3 $E/bench_episodes.py --episodes 4 --methods vmap --no-ticks --cpu-devices 1
+    step 600 python3 $E/bench_sim.py --mjx-batch 2 --threads 1 --mujoco-episodes 1 --method vmap ;;
+  c0)
+    step 300 python3 $E/bench_workspace.py --label 100000 --chunk 100000 --calls 50 \
+      --queries 1000000 --candidates 40 --fit-n 20000 --json "$out/workspace.json" ;;
+  c1)
+    step 200 python3 $E/bench_workspace.py --label 64 --chunk 64 --calls 20 --queries 1000 \
+      --candidates 4 --fit-n 2000 --json "$out/workspace.json" ;;
+  *) echo "part: a, b or c" >&2; exit 2 ;;
+esac
