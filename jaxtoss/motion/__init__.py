@@ -8,13 +8,14 @@ target estimator, 120 Hz frames), ``rotations`` (SO(3) maps and the orientation 
 coordinated task-space DS of Eq. 31: reach, grab, retract; re-exports the toss DS),
 ``adaptation`` (beta of Eq. 38-39, alpha of Eq. 40-41), ``ik`` (the differential-IK QP with
 joint limits and the grasp equality), ``stroke`` (the toss stroke that ends in the planned
-release state), ``controller`` (phases and statuses at 200 Hz). Imports only earlier stages.
+release state), ``controller_config`` (the phases, statuses and settings), ``controller`` (the
+tick at 200 Hz). Imports only earlier stages.
 """
 
 from jaxtoss.motion import savgol, kalman, noise, estimator_state, estimation  # noqa: I001 (order)
 from jaxtoss.motion import rotations, ds_config, toss_ds, ds  # noqa: I001 (stage order)
 from jaxtoss.motion import adaptation, ik, stroke  # noqa: I001 (stage order)
-from jaxtoss.motion import controller
+from jaxtoss.motion import controller_config, controller  # noqa: I001 (stage order)
 from jaxtoss.motion.controller import (
     Command,
     ControllerConfig,
@@ -47,6 +48,7 @@ __all__ = [
     "TargetEstimate",
     "adaptation",
     "controller",
+    "controller_config",
     "controller_setup",
     "controller_step",
     "ds",
