@@ -120,7 +120,12 @@ def violation(qp, x):
 
 def check_against_reference(qp, sol, unique, obj_tol=1e-6, viol_tol=1e-7):
     status, x_ref, f_ref = reference(qp)
-    assert status == "Solved"
+    # On a degenerate problem (psd P with equalities) Clarabel may stop at AlmostSolved on its
+    # gap test with the solution feasible to round-off (seen 2026-12-21 on a new machine: one
+    # psd trial, 4.7e-15, at every tolerance from 1e-11 to 1e-9); the objective comparison
+    # below still binds the solver under test to it.
+    assert status == "Solved" or (status == "AlmostSolved" and violation(qp, x_ref) <= 1e-12), \
+        (status, violation(qp, x_ref))
     assert int(sol.status) == Q.QPStatus.SOLVED, Q.status_message(sol.status)
     assert bool(sol.converged)
     assert abs(float(sol.objective) - f_ref) <= obj_tol * max(1.0, abs(f_ref))
