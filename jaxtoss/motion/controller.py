@@ -436,26 +436,28 @@ def controller_step(state: ControllerState, q, dq, estimate: TargetEstimate, pla
     t_des = jnp.where(in_toss, j_e @ dq_target, t_des)
     # Follow-through: the pads go on with the free box's motion (its release velocity, then
     # its fall: gravity) while they open along the line between them, so that no pad slows
-    # the box down while it still touches it.
-    since = time - state.release_time
-    following = (P_ == P.RETRACT) & state.released & (since < cfg.follow_through)
-    axis = pads[1] - pads[0]
-    axis = axis / jnp.maximum(jnp.linalg.norm(axis), 1e-9)
-    v_free = mp.release_velocity - jnp.asarray([0.0, 0.0, GRAVITY], dtype) * jnp.where(
-        following, since, 0.0)
-    lin_follow = v_free + 0.5 * cfg.open_speed * jnp.stack([-axis, axis])
-    t_follow = twist(lin_follow, jnp.zeros_like(lin_follow))
-    # The joint velocity nearest the release's that realises it, as the IK's steering, so
-    # that steering and task agree.
-    dq_follow = mp.dq_release + j_e.T @ jnp.linalg.solve(
-        j_e @ j_e.T + 1e-6 * jnp.eye(12, dtype=dtype), t_follow - j_e @ mp.dq_release)
-    t_des = jnp.where(following, t_follow, t_des)
+    # the box down while it still touches it. Off (the default) it is not compiled at all.
+    if cfg.follow_through > 0:
+        since = time - state.release_time
+        following = (P_ == P.RETRACT) & state.released & (since < cfg.follow_through)
+        axis = pads[1] - pads[0]
+        axis = axis / jnp.maximum(jnp.linalg.norm(axis), 1e-9)
+        v_free = mp.release_velocity - jnp.asarray([0.0, 0.0, GRAVITY], dtype) * jnp.where(
+            following, since, 0.0)
+        lin_follow = v_free + 0.5 * cfg.open_speed * jnp.stack([-axis, axis])
+        t_follow = twist(lin_follow, jnp.zeros_like(lin_follow))
+        # The joint velocity nearest the release's that realises it, as the IK's steering,
+        # so that steering and task agree.
+        dq_follow = mp.dq_release + j_e.T @ jnp.linalg.solve(
+            j_e @ j_e.T + 1e-6 * jnp.eye(12, dtype=dtype), t_follow - j_e @ mp.dq_release)
+        t_des = jnp.where(following, t_follow, t_des)
     q_ref = jnp.where(moving_reach, setup.q_grasp, setup.q_standby)
     q_ref = jnp.where(P_ == P.TRANSPORT, jnp.where(alpha > 0.5, q0, setup.q_grasp), q_ref)
     q_ref = jnp.where(in_toss, q_ref_stroke, q_ref)
-    q_ref = jnp.where(following, q_safe, q_ref)
     dq_ff = jnp.where(in_toss, dq_target - cfg.ik.null_gain * (q_ref_stroke - q_safe), 0.0)
-    dq_ff = jnp.where(following, dq_follow, dq_ff)
+    if cfg.follow_through > 0:
+        q_ref = jnp.where(following, q_safe, q_ref)
+        dq_ff = jnp.where(following, dq_follow, dq_ff)
     held = grasped | (P_ == P.RELEASE)
     # The grab is an impact: the pads' relative velocity vanishes at contact (the
     # acceleration limits of that tick are measured from the rigid part of the motion).
