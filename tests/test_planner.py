@@ -166,3 +166,20 @@ def test_bad_arguments_raise():
         P.plan_toss(TRAY, BELT, eta=0.05)  # the shipped workspace is the paper box's
     with pytest.raises(ValueError, match="backend"):
         P.PlannerConfig(backend="qpoases")
+
+
+def test_a_level_target_ignores_the_vertical_velocity_noise():
+    """``level_target`` (default): the belt is level, so a vertical velocity estimate (noise)
+    does not lift the intercept off it; switched off, the 3-D path does, by ``t v_z``."""
+    noisy = BELT + np.array([0.0, 0.0, 0.02])
+    level = jax.tree.map(np.asarray, P.plan_toss(TRAY, noisy))
+    flat = jax.tree.map(np.asarray, P.plan_toss(TRAY, BELT))
+    assert int(level.status) == P.PlanStatus.OK
+    np.testing.assert_allclose(level.intercept.position, flat.intercept.position, atol=1e-6)
+    np.testing.assert_allclose(level.release.dq, flat.release.dq, atol=1e-5)
+    assert abs(float(level.intercept.position[2]) - TRAY[2]) < 1e-6
+    tilted = jax.tree.map(np.asarray, P.plan_toss(
+        TRAY, noisy, config=P.PlannerConfig(level_target=False)))
+    t_i = float(tilted.intercept.time)
+    np.testing.assert_allclose(float(tilted.intercept.position[2]), TRAY[2] + 0.02 * t_i,
+                               atol=1e-5)

@@ -144,7 +144,8 @@ def place_kernel(robot: DualArm, target_position, target_velocity, eta, q0, box_
 
     Single instance; batch with ``jax.vmap``. ``cfg`` and ``place`` are static; of ``cfg``
     it uses ``pick_position``, ``motion``, ``intercept`` (``min_time``, ``horizon``,
-    ``stationary_speed``), ``release`` (the checks' tolerances) and ``land_on_surface``.
+    ``stationary_speed``), ``release`` (the checks' tolerances), ``land_on_surface`` and
+    ``level_target``.
 
     Args:
       robot: the dual arm.
@@ -162,7 +163,7 @@ def place_kernel(robot: DualArm, target_position, target_velocity, eta, q0, box_
     """
     dtype = q0.dtype
     p, v, eta, q0, box_size, valid = _plan_inputs(target_position, target_velocity, eta, q0,
-                                                  box_size)
+                                                  box_size, cfg.level_target)
     inf = jnp.asarray(jnp.inf, dtype)
     ic, mc = cfg.intercept, cfg.motion
     valid = valid & (eta >= 0)

@@ -109,6 +109,11 @@ class PlannerConfig:
       min_apex_clearance: the box's highest point (drag-free estimate) at least this above
         the landing plane (m): a toss whose apex just grazes the plane misses it under a
         millimetre of release error (the box then comes down at >= 0.6 m/s for 0.02 m).
+      level_target: the target moves on a level belt: the vertical component of its
+        velocity estimate is dropped before the path is predicted. An estimator's noise
+        there, times a horizon of seconds, would lift the intercept off the belt (measured
+        in a sinusoid episode: 2.8 cm/s from the Kalman filter, 3.9 s ahead, an intercept
+        11 cm above the tray and a landing 8.6 cm off). False: the path ``p + t v`` in 3-D.
     """
 
     release: ReleaseConfig = ReleaseConfig()
@@ -122,6 +127,7 @@ class PlannerConfig:
     max_passes: int = 2
     land_on_surface: bool = True
     min_apex_clearance: float = 0.02
+    level_target: bool = True
 
     def __post_init__(self):
         if self.backend not in ("jax", "clarabel"):
@@ -236,13 +242,16 @@ def _candidate_times(workspace, p, v, offset, t_first, min_time, horizon, statio
     return out, have
 
 
-def _plan_inputs(target_position, target_velocity, eta, q0, box_size):
+def _plan_inputs(target_position, target_velocity, eta, q0, box_size, level=False):
     """The inputs of a plan in ``q0``'s dtype, checked: ``(p, v, eta, q0, box_size, valid)``,
     finite placeholders where ``valid`` () is False (a non-finite input or a non-positive box
-    edge)."""
+    edge); ``level``: the velocity's vertical component set to 0 (``PlannerConfig.
+    level_target``)."""
     dtype = q0.dtype
     p = jnp.asarray(target_position, dtype)
     v = jnp.asarray(target_velocity, dtype)
+    if level:
+        v = v.at[2].set(0.0)
     eta = jnp.asarray(eta, dtype)
     box_size = jnp.asarray(box_size, dtype)
     valid = (jnp.all(jnp.isfinite(p)) & jnp.all(jnp.isfinite(v)) & jnp.isfinite(eta)
@@ -280,7 +289,7 @@ def plan_kernel(robot: DualArm, tmap, workspace, target_position, target_velocit
     """
     dtype = q0.dtype
     p, v, eta, q0, box_size, valid = _plan_inputs(target_position, target_velocity, eta, q0,
-                                                  box_size)
+                                                  box_size, cfg.level_target)
     inf = jnp.asarray(jnp.inf, dtype)
     ic, mc, rc = cfg.intercept, cfg.motion, cfg.release
     lo, hi = tmap.eta_range
