@@ -23,6 +23,7 @@ from jax.extend import core as jcore
 from jaxtoss._precision import highest_precision, kernel_precision, precision_override
 from jaxtoss.flight import shooting
 from jaxtoss.learning import mixture, throwing_map
+from jaxtoss.motion import periodic
 from jaxtoss.planning import interception, qp, workspace
 from jaxtoss.robot import DualArm, dual_grasp_kinematics
 from jaxtoss.robot.grasp import grasp_jacobians, grasp_pinv, object_pose_from_tools
@@ -261,6 +262,16 @@ def test_workspace_likelihood_and_interception(caller):
     p = jnp.asarray([1.0, -0.6, 0.2], ws.dtype)
     v = jnp.asarray([0.0, 0.3, 0.0], ws.dtype)
     assert_highest(lambda p, v: interception.select_intercept(ws, p, v), p, v)
+
+
+def test_periodic_fit(caller):
+    cfg = periodic.PeriodicConfig(enabled=True)
+    dt = _float()
+    t = jnp.linspace(0.0, cfg.window, cfg.samples, dtype=dt)
+    st = periodic.init_periodic(cfg, dt)
+    st = st._replace(samples=jnp.concatenate([t[:, None], _points(cfg.samples, 3, dt)], 1),
+                     count=jnp.int32(cfg.samples))
+    assert_highest(lambda s: periodic.fit_periodic(s, cfg), st)
 
 
 def test_release_kernel(caller):

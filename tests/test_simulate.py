@@ -38,6 +38,7 @@ import pytest
 from jaxtoss.flight.objects import TossObject
 from jaxtoss.motion import controller as C
 from jaxtoss.motion import estimation as E
+from jaxtoss.motion.periodic import PeriodicConfig
 from jaxtoss.robot import dual_tool_kinematics
 from jaxtoss.robot.closure import grasp_error
 from jaxtoss.sim import (
@@ -307,6 +308,23 @@ def test_a_due_replan_is_skipped_while_the_plan_still_predicts_the_target(models
     lost = on_path._replace(ctrl=on_path.ctrl._replace(phase=jnp.int32(Phase.TRANSPORT),
                                                        alpha=jnp.float32(0.0)))
     assert replans(lost)
+
+
+def test_the_periodic_predictor_times_a_sinusoidal_belt(models):
+    """The paper's sinusoidal perturbation (Sec. 7.2): the constant-velocity timing lands
+    centimetres off along and across the belt; the periodic predictor
+    (``KinematicConfig.periodic``) times the release from the tray's predicted arrival and
+    plans along the fit's mean velocity: within 1 cm (measured 1-2 mm; 4-7 cm without)."""
+    sine = dataclasses.replace(SCENARIO, duration=10.0,
+                               profile=BeltProfile(kind="sinusoid"))
+    keys = jax.random.split(jax.random.key(7), 8)[:1]
+    on = KinematicConfig(periodic=PeriodicConfig(enabled=True))
+    err_on = np.linalg.norm(_np(simulate(sine, keys=keys, models=models, method="map",
+                                         config=on), "landing_error"), axis=-1)
+    err_off = np.linalg.norm(_np(simulate(sine, keys=keys, models=models, method="map"),
+                                 "landing_error"), axis=-1)
+    assert np.all(err_on < 0.01), err_on
+    assert np.all(err_off > 0.03), err_off
 
 
 def test_episodes_count_their_replans(run, reverse):

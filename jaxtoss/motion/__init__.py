@@ -3,7 +3,9 @@
 Modules, one concept each, in dependency order: ``savgol`` (the Savitzky-Golay window fit),
 ``kalman`` (the target's constant-velocity Kalman filter), ``noise`` (the measurement noise
 measured from the frames), ``estimator_state`` (the estimator's pytrees), ``estimation`` (the
-target estimator, 120 Hz frames), ``rotations`` (SO(3) maps and the orientation DS),
+target estimator, 120 Hz frames), ``periodic`` (a sinusoid fitted to the target's recent
+positions: the arrival of a periodically perturbed belt, beyond the paper), ``rotations``
+(SO(3) maps and the orientation DS),
 ``ds_config`` (the DS gains), ``toss_ds`` (the toss DS through the release state), ``ds`` (the
 coordinated task-space DS of Eq. 31: reach, grab, retract; re-exports the toss DS),
 ``adaptation`` (beta of Eq. 38-39, alpha of Eq. 40-41), ``ik`` (the differential-IK QP with
@@ -13,6 +15,7 @@ tick at 200 Hz). Imports only earlier stages.
 """
 
 from jaxtoss.motion import savgol, kalman, noise, estimator_state, estimation  # noqa: I001 (order)
+from jaxtoss.motion import periodic  # noqa: I001 (stage order)
 from jaxtoss.motion import rotations, ds_config, toss_ds, ds  # noqa: I001 (stage order)
 from jaxtoss.motion import adaptation, ik, stroke  # noqa: I001 (stage order)
 from jaxtoss.motion import controller_config, controller  # noqa: I001 (stage order)
@@ -31,6 +34,7 @@ from jaxtoss.motion.controller import (
 )
 from jaxtoss.motion.estimation import EstimatorConfig, EstimatorStatus, TargetEstimate
 from jaxtoss.motion.ik import IKConfig, ik_step
+from jaxtoss.motion.periodic import PeriodicConfig, PeriodicModel
 from jaxtoss.motion.stroke import Stroke, toss_stroke
 
 __all__ = [
@@ -43,6 +47,8 @@ __all__ = [
     "EstimatorStatus",
     "IKConfig",
     "MotionPlan",
+    "PeriodicConfig",
+    "PeriodicModel",
     "Phase",
     "Stroke",
     "TargetEstimate",
@@ -61,6 +67,7 @@ __all__ = [
     "kalman",
     "motion_plan",
     "noise",
+    "periodic",
     "rotations",
     "savgol",
     "stroke",

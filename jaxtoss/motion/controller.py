@@ -32,6 +32,11 @@ braking within the acceleration limits, is grasp-consistent at every tick and en
 ``(q_r, dq_r)``; a task-space DS through ``x_r`` with ``v_r`` leaves the configuration, hence the
 feasibility of the velocity, to the null space.
 
+When the release is due: when the target, at its average speed ``v_bar^t`` (Eq. 37), reaches
+the intercept less the flight. With a ``periodic`` model of the belt
+(``jaxtoss.motion.periodic``, an option beyond the paper) the target's predicted arrival
+``tau`` there sets the speed instead, ``to_go / tau``, in that timing and in beta.
+
 Every phase's desired motion is computed each tick (cheap) and selected; one differential-IK
 QP (``jaxtoss.motion.ik``) turns it into joint velocities within the joint position, velocity
 and acceleration limits. Statuses (``ControllerStatus``): a stale target estimate, no usable
@@ -58,6 +63,7 @@ from jaxtoss.motion import ds as D
 from jaxtoss.motion.controller_config import ControllerConfig, ControllerStatus, Phase
 from jaxtoss.motion.estimation import EstimatorStatus, TargetEstimate
 from jaxtoss.motion.ik import ik_step
+from jaxtoss.motion.periodic import PeriodicModel, arrival_time
 from jaxtoss.motion.stroke import Stroke, toss_stroke
 from jaxtoss.planning.interception import ds_motion_kernel
 from jaxtoss.planning.planner import PlanStatus, TossPlan
@@ -291,7 +297,8 @@ def _limits_ok(robot, q, tol):
 @highest_precision
 def controller_step(state: ControllerState, q, dq, estimate: TargetEstimate, plan: MotionPlan,
                     time, robot: DualArm, setup: ControllerSetup,
-                    cfg: ControllerConfig = ControllerConfig()):
+                    cfg: ControllerConfig = ControllerConfig(),
+                    periodic: PeriodicModel | None = None):
     """One control tick (see the module docstring).
 
     Single instance; batch with ``jax.vmap``.
@@ -307,6 +314,10 @@ def controller_step(state: ControllerState, q, dq, estimate: TargetEstimate, pla
       robot: the dual arm.
       setup: ``ControllerSetup``.
       cfg: ``ControllerConfig``.
+      periodic: an optional ``jaxtoss.motion.periodic.PeriodicModel`` of the target's motion
+        (None: the paper's timing). Where it is ``ok`` and predicts the target's arrival at
+        the intercept (``arrival_time``), the effective approach speed ``to_go / tau``
+        replaces the average speed ``v_bar^t`` in the release timing and in beta.
 
     Returns:
       ``(state, Command)``.
@@ -337,6 +348,10 @@ def controller_step(state: ControllerState, q, dq, estimate: TargetEstimate, pla
     speed_t = jnp.where(est_ok, estimate.average_speed, 0.0)
     # When the release is due: the target reaches the intercept, minus the flight.
     to_go = jnp.dot(mp.intercept - x_t, mp.direction)  # path left along the belt (m)
+    if periodic is not None:  # a periodic belt: its predicted arrival sets the speed
+        tau = arrival_time(periodic, time, mp.direction, to_go)
+        speed_t = jnp.where(est_ok & jnp.isfinite(tau), to_go / jnp.where(
+            jnp.isfinite(tau), jnp.maximum(tau, 1e-6), 1.0), speed_t)
     approaching = jnp.dot(v_t, mp.direction) > cfg.adapt.min_target_speed
     due = jnp.where(est_ok & approaching & mp.ok,
                     to_go / jnp.maximum(speed_t, 1e-6) - mp.flight_time, inf)

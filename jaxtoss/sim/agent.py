@@ -7,7 +7,9 @@ returns joint-velocity commands. A plant drives it, at every control tick ``k`` 
 
 1. ``mocap_frame(scenario, k)``: which 120 Hz motion-capture frame falls in this tick;
 2. ``agent_observe``: the estimator (``jaxtoss.motion.estimation``: Savitzky-Golay and a
-   constant-velocity Kalman filter) takes the frame's measured tray position, if any;
+   constant-velocity Kalman filter) takes the frame's measured tray position, if any (and,
+   with ``KinematicConfig.periodic`` on, the periodic predictor of
+   ``jaxtoss.motion.periodic`` takes the frames the estimator used, and re-fits);
 3. at the start of every period of ``replan_period`` ticks, ``agent_replan``: the toss is
    planned again from the current estimate (``jaxtoss.planning.plan_kernel``, Sec. 5, warm-
    started from the previous plan's release configuration) with its stroke
@@ -49,6 +51,7 @@ import jax.numpy as jnp
 
 from jaxtoss.motion import controller as C
 from jaxtoss.motion import estimation as E
+from jaxtoss.motion import periodic as PD
 from jaxtoss.planning import placement as PL
 from jaxtoss.planning import planner as P
 from jaxtoss.planning.interception import InterceptConfig
@@ -93,6 +96,11 @@ class KinematicConfig:
         and intercepts no sooner than 1.2 s ahead (transport, stroke and flight take ~0.9 s:
         the plan must leave the robot time to get there).
       estimator: ``EstimatorConfig``.
+      periodic: ``PeriodicConfig`` of the periodic belt predictor (off by default: the
+        paper's timing). On, while its fit is trusted, the controller times the release from
+        the tray's predicted arrival at the intercept (``controller_step``'s ``periodic``)
+        and the re-plans predict the path along the fit's mean velocity (less noisy than
+        the Kalman filter's); ``docs/motion.md`` has the measurements.
       replan_period: ticks between two re-plans (20: 10 Hz at 200 Hz, the paper's rate).
       replan_lookahead: re-plan every period only while the robot is due to start within
         this time, or has no usable plan (s)...
@@ -115,6 +123,7 @@ class KinematicConfig:
     carry_planner: P.PlannerConfig = P.PlannerConfig(
         motion=MotionEstimateConfig(gain=4.0), intercept=InterceptConfig(min_time=1.2))
     estimator: E.EstimatorConfig = E.EstimatorConfig()
+    periodic: PD.PeriodicConfig = PD.PeriodicConfig()
     replan_period: int = 20
     replan_lookahead: float = 0.5
     slow_replan_every: int = 10
@@ -184,6 +193,7 @@ class AgentState(NamedTuple):
       est: ``EstimatorState``.
       plan: ``TossPlan`` of the last re-plan; mplan: its ``MotionPlan``.
       record: ``Record``.
+      belt: ``PeriodicState`` of the periodic predictor; None when it is off.
     """
 
     tick: jax.Array
@@ -192,6 +202,7 @@ class AgentState(NamedTuple):
     plan: P.TossPlan
     mplan: C.MotionPlan
     record: Record
+    belt: PD.PeriodicState | None = None
 
 
 def _plan_from(models: Models, est: E.TargetEstimate, q0, planner, cfg: KinematicConfig,
@@ -222,7 +233,8 @@ def agent_init(models: Models, cfg: KinematicConfig) -> AgentState:
     est0 = E.init(cfg.estimator, dtype=dtype)
     rec0 = Record(jnp.zeros((), bool), inf, zero3, zero3, zero3, zero3, inf, inf,
                   jnp.zeros((), bool), jnp.zeros((), dtype), jnp.int32(0))
-    return AgentState(jnp.int32(0), ctrl0, est0, blank_plan, blank_mplan, rec0)
+    belt0 = PD.init_periodic(cfg.periodic, dtype) if cfg.periodic.enabled else None
+    return AgentState(jnp.int32(0), ctrl0, est0, blank_plan, blank_mplan, rec0, belt0)
 
 
 def mocap_frame(scenario: S.Scenario, tick, dtype=None):
@@ -245,7 +257,11 @@ def agent_observe(agent: AgentState, z, t_frame, new_frame, cfg: KinematicConfig
     """The estimator takes the frame ``z`` (3,) measured at ``t_frame`` when ``new_frame``."""
     est = jax.lax.cond(new_frame, lambda e: E.update(e, z, t_frame, cfg.estimator),
                        lambda e: e, agent.est)
-    return agent._replace(est=est)
+    if not cfg.periodic.enabled:
+        return agent._replace(est=est)
+    used = new_frame & (est.used > agent.est.used)  # the estimator took it (not gated out)
+    belt = PD.observe(agent.belt, z, t_frame, used, cfg.periodic)
+    return agent._replace(est=est, belt=belt)
 
 
 class ReplanRequest(NamedTuple):
@@ -276,6 +292,10 @@ def replan_request(agent: AgentState, q, t, models: Models, cfg: KinematicConfig
     ctrl, rec, plan = agent.ctrl, agent.record, agent.plan
     dtype = rec.plan_time.dtype
     estimate = E.estimate(agent.est, t, cfg.estimator)
+    if cfg.periodic.enabled:  # a trusted periodic fit: plan along its mean velocity
+        model = agent.belt.model
+        estimate = estimate._replace(
+            velocity=jnp.where(model.ok, model.coef[1], estimate.velocity))
     waiting = ctrl.phase == C.Phase.STANDBY
     # 10 Hz near the start (or without a usable plan), slower while the start is far.
     index = agent.tick // cfg.replan_period
@@ -413,8 +433,9 @@ def agent_act(agent: AgentState, q, dq, t, models: Models, cfg: KinematicConfig)
     """One control tick: ``(AgentState, Command)`` from the measured ``q``, ``dq`` (14,) at
     time ``t``; the release (actual and planned) and the start / return times recorded."""
     estimate = E.estimate(agent.est, t, cfg.estimator)
+    periodic = agent.belt.model if cfg.periodic.enabled else None
     state, cmd = C.controller_step(agent.ctrl, q, dq, estimate, agent.mplan, t, models.robot,
-                                   models.setup, cfg.controller)
+                                   models.setup, cfg.controller, periodic)
     r, phase0 = agent.record, agent.ctrl.phase
     rel = cmd.release & ~r.released
     left = (phase0 == C.Phase.STANDBY) & (state.phase != C.Phase.STANDBY)
