@@ -31,9 +31,22 @@ LANDING_TOL = 5e-3
 FAULT_TICK = 250
 
 
+def _pinned_planner(agent):
+    """The agent with the planners of the pair of episodes these tests were written on
+    (``level_target=False``). With the default, the same keys' plans change, and one of the
+    two episodes releases on a tick boundary (MJX one tick before MuJoCo C: 6.7 mm apart at
+    the release) and, with the release jitter, grazes a tray rim on MuJoCo C only (first
+    contact 1.7 cm above the landing plane; measured 2026-12-21): differences of the
+    controller's thresholds and of the rims, not of the physics these tests compare."""
+    return dataclasses.replace(
+        agent, planner=dataclasses.replace(agent.planner, level_target=False),
+        carry_planner=dataclasses.replace(agent.carry_planner, level_target=False))
+
+
 @pytest.fixture(scope="module")
 def setup():
     cfg = PH.PhysicsConfig()
+    cfg = dataclasses.replace(cfg, agent=_pinned_planner(cfg.agent))
     models = SIM.prepare_models(SCENARIO, cfg.agent)
     keys = jax.random.split(jax.random.key(0), 2)
     return cfg, models, keys
