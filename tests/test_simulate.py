@@ -124,10 +124,10 @@ def test_landing_is_the_flight_from_the_actual_release(run):
     for i in range(N):
         p, t = ref.landing(x_r[i], v_r[i], ETA, SCENARIO.landing_height)
         assert p is not None
-        # float32 against a float64 DOP853 flight: 1e-4 m and 1e-4 s (measured 3e-7). The
-        # drag moves this 0.23 s flight's landing by about 1 mm: a tolerance of 1 mm would
-        # not see it missing.
-        np.testing.assert_allclose(land[i], p, atol=1e-4)
+        # float32 against a float64 DOP853 flight: 2e-5 m and 1e-4 s (measured 3e-7 m). The
+        # drag moves these ~0.21 s flights' landings by 0.04-0.15 mm: a tolerance of 0.1 mm
+        # would not see it missing (checked below).
+        np.testing.assert_allclose(land[i], p, atol=2e-5)
         assert float(t_l[i]) == pytest.approx(float(t_r[i]) + t, abs=1e-4)
         # The tray when the box lands, and the error in the tray frame: x across the belt
         # (world x), y along it (world -y) (float32: 1e-5 m).
@@ -136,7 +136,7 @@ def test_landing_is_the_flight_from_the_actual_release(run):
         np.testing.assert_allclose(err[i], [d[0], -d[1]], atol=1e-5)
     without_drag = [ref.landing(x_r[i], v_r[i], 0.0, SCENARIO.landing_height)[0]
                     for i in range(N)]
-    assert np.max(np.abs(np.asarray(without_drag) - land)) > 3e-4  # the check sees drag
+    assert np.max(np.abs(np.asarray(without_drag) - land)) > 1e-4  # 5x the tolerance
 
 
 def test_release_matches_the_plan(run):
