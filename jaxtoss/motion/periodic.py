@@ -193,7 +193,8 @@ def fit_periodic(state: PeriodicState, config: PeriodicConfig) -> PeriodicModel:
 
     Returns:
       ``PeriodicModel``; ``ok`` False when the fit is not trusted (too few samples, no
-      interior frequency, amplitude below ``min_amplitude``, residual above ``max_rms``).
+      interior frequency, amplitude below ``min_amplitude``, residual above ``max_rms``, a
+      speed along the mean velocity that may fall below ``min_speed``).
     """
     samples = state.samples
     dtype = samples.dtype
@@ -204,7 +205,7 @@ def fit_periodic(state: PeriodicState, config: PeriodicConfig) -> PeriodicModel:
     s = jnp.where(filled, samples[:, 0] - t_ref, 0.0)
     z = jnp.where(filled[:, None], samples[:, 1:], 0.0)
     grid = jnp.linspace(config.omega_min, config.omega_max, config.n_omega, dtype=dtype)
-    _, rss = jax.vmap(lambda om: _solve(s, z, w, om))(grid)
+    coefs, rss = jax.vmap(lambda om: _solve(s, z, w, om))(grid)
     i = jnp.argmin(jnp.where(jnp.isfinite(rss), rss, jnp.inf))
     interior = (i > 0) & (i < config.n_omega - 1)
     j = jnp.clip(i, 1, config.n_omega - 2)
@@ -217,7 +218,7 @@ def fit_periodic(state: PeriodicState, config: PeriodicConfig) -> PeriodicModel:
     # The refined frequency is kept only when it fits at least as well as the grid's best.
     better = rss_star <= rss[i]
     omega = jnp.where(better, omega, grid[i])
-    coef = jnp.where(better, coef, _solve(s, z, w, grid[i])[0])
+    coef = jnp.where(better, coef, coefs[i])
     rss_best = jnp.minimum(rss_star, rss[i])
     rms = jnp.sqrt(rss_best / jnp.maximum(3.0 * jnp.sum(w), 1.0))
     model = PeriodicModel(jnp.zeros((), bool), omega, t_ref, coef, rms)
@@ -265,7 +266,8 @@ def observe(state: PeriodicState, measurement, time, valid, config: PeriodicConf
 def displacement(model: PeriodicModel, time, horizon):
     """(..., 3) the target's predicted displacement ``x(time + horizon) - x(time)`` by (P1).
 
-    ``horizon`` (...,) seconds ahead (broadcasts).
+    Single instance (one model, one ``time``); ``horizon`` (...,) may hold several times
+    ahead (s).
     """
     s0 = jnp.asarray(time) - model.t_ref
     s1 = s0 + jnp.asarray(horizon)
