@@ -1,12 +1,14 @@
 #!/usr/bin/env bash
-# The GPU figures owed by issues 12, 13 and 15, in three parts of under 10 minutes each (one
+# The GPU figures owed by issues 12, 13 and 15, in four parts of under 10 minutes each (one
 # lent-device call each), every step bounded by its own timeout so one stall loses one row.
-#   bash experiments/gpu_figures.sh a|b|c [out_dir]     # SMALL=1: tiny sizes, a CPU check
+#   bash experiments/gpu_figures.sh a|b|c|d [out_dir]   # SMALL=1: tiny sizes, a CPU check
 # a: planning kernels (precision default vs highest, release states 1e5, map batches, EM vs
-#    scikit-learn); b: episodes (kinematic vmap 4096, MuJoCo C threads and MJX 1e3/1e4);
-# c: tossable-workspace labelling of 1e5 points and the fit. Logs and JSON go to out_dir.
+#    scikit-learn); b: MJX episodes (batch MJX_BATCH, default 1000); c: tossable-workspace
+#    labelling of 1e5 points and the fit; d: kinematic episodes vmapped (EPISODES, default
+#    512), EM at 2e5 points, MuJoCo C on the GPU host's CPUs (1 and 16 threads).
+# Logs and JSON go to out_dir.
 set -u
-part=${1:?a, b or c}
+part=${1:?a, b, c or d}
 out=${2:-${OUT:-gpu_out}}
 mkdir -p "$out"
 cd "$(dirname "$0")/.."
@@ -16,7 +18,7 @@ log="$out/$part.log"
 step() {
   local t=$1; shift
   echo "=== $(date +%T) [$t s] $*" | tee -a "$log"
-  timeout "$t" "$@" 2>&1 | grep -v -E "^\s*$|UserWarning|warnings.warn" | tee -a "$log"
+  timeout "$t" "$@" 2>&1 | grep --line-buffered -v -E "^\s*$|UserWarning|warnings.warn" | tee -a "$log"
   echo "=== rc ${PIPESTATUS[0]}" | tee -a "$log"
 }
 command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,memory.total,driver_version \
@@ -37,17 +39,29 @@ case "$part$small" in
     step 200 python3 $E/bench_mixture.py --n 5000 --k 4 --true-k 4 --bic "" --gmr-batch 1000 \
       --json "$out/em.json" ;;
   b0)
-    step 230 python3 $E/bench_episodes.py --episodes 4096 --methods vmap --no-ticks --cpu-devices 1
-    step 345 python3 $E/bench_sim.py --mjx-batch 1000,10000 --threads 1,16 --mujoco-episodes 32 \
+    # MJX alone (issue 13 goal 6): its compile (313 s for batch 2 on the dev CPU) and two
+    # batches must fit one call.
+    step 560 python3 $E/bench_sim.py --mjx-batch ${MJX_BATCH:-1000} --mujoco-episodes 0 \
       --method vmap ;;
+  d0)
+    # Kinematic episodes vmapped (issue 12 goal 6), EM against scikit-learn at 2e5 points
+    # (issue 15), MuJoCo C on this host's CPUs (the baseline of MJX's ratio).
+    step 200 python3 $E/bench_episodes.py --episodes ${EPISODES:-512} --methods vmap \
+      --no-ticks --cpu-devices 1
+    step 120 python3 $E/bench_mixture.py --n 200000 --bic "" --gmr-batch 0 --json "$out/em.json"
+    step 200 python3 $E/bench_sim.py --mjx-batch 0 --threads 1,16 --mujoco-episodes 16 ;;
   b1)
-    step 400 python3 $E/bench_episodes.py --episodes 4 --methods vmap --no-ticks --cpu-devices 1
-    step 600 python3 $E/bench_sim.py --mjx-batch 2 --threads 1 --mujoco-episodes 1 --method vmap ;;
+    step 600 python3 $E/bench_sim.py --mjx-batch 2 --mujoco-episodes 0 --method vmap ;;
   c0)
     step 300 python3 $E/bench_workspace.py --label 100000 --chunk 100000 --calls 50 \
       --queries 1000000 --candidates 40 --fit-n 20000 --json "$out/workspace.json" ;;
   c1)
     step 200 python3 $E/bench_workspace.py --label 64 --chunk 64 --calls 20 --queries 1000 \
       --candidates 4 --fit-n 2000 --json "$out/workspace.json" ;;
-  *) echo "part: a, b or c" >&2; exit 2 ;;
+  d1)
+    step 400 python3 $E/bench_episodes.py --episodes 4 --methods vmap --no-ticks --cpu-devices 1
+    step 200 python3 $E/bench_mixture.py --n 5000 --k 4 --true-k 4 --bic "" --gmr-batch 0 \
+      --json "$out/em.json"
+    step 600 python3 $E/bench_sim.py --mjx-batch 0 --threads 1 --mujoco-episodes 1 ;;
+  *) echo "part: a, b, c or d" >&2; exit 2 ;;
 esac
