@@ -4,7 +4,8 @@ Rows, in one process:
 
 * ``controller_step``: one jitted tick from Python (the paper's budget 5 ms; goal <= 200 us on
   a CPU), in standby (no IK) and while tossing (the IK QP with the grasp), median of
-  ``--repeats`` calls;
+  ``--repeats`` calls; then the same ticks through ``jaxtoss.motion.ControllerTick`` (packed
+  state and command: the call a robot's loop makes);
 * ``plan_kernel + motion_plan``: one re-plan as the episode makes it at 10 Hz (jitted);
 * the target estimator per 120 Hz frame (``filter_track`` over 600 frames, jitted), with the
   measured noise (``adapt_noise``, the default) and without;
@@ -35,6 +36,7 @@ from _common import device_name
 from jaxtoss import parallel, sim
 from jaxtoss.motion import controller as C
 from jaxtoss.motion import estimation as E
+from jaxtoss.motion.tick import ControllerTick
 from jaxtoss.planning import planner as P
 
 
@@ -72,6 +74,25 @@ def tick_rows(models, cfg, repeats):
     rows.append(("controller_step, toss stroke (IK QP)", median_us(
         step, toss, q, jnp.zeros(14), est, mplan, jnp.asarray(0.0), robot, setup,
         cfg.controller, repeats=repeats)))
+    # The same ticks through ControllerTick: packed state and command, numpy q and dq in, the
+    # command read back on the host (a robot loop's whole call). The toss state is packed
+    # again for each call (the call donates it), outside the timed part.
+    tick = ControllerTick(robot, setup, cfg.controller)
+    tick.init(mplan, setup.q_standby)
+    pack = jax.jit(tick._packing.pack)
+    zeros = np.zeros(14, np.float32)
+    for name, st, qq in (("standby", state, setup.q_standby), ("toss stroke (IK QP)", toss, q)):
+        qq = np.asarray(qq)
+        times = []
+        for i in range(repeats + 1):
+            buf = jax.block_until_ready(pack(st))
+            t0 = time.perf_counter()
+            _, out = tick(buf, qq, zeros, est, mplan, 0.0)
+            ControllerTick.command(out)
+            if i:
+                times.append(time.perf_counter() - t0)
+        rows.append((f"ControllerTick (packed), {name}, command on the host",
+                     statistics.median(times) * 1e6))
 
     def replan(p):
         new = P.plan_kernel(robot, models.tmap, models.workspace, p, v, models.eta,

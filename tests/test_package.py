@@ -100,7 +100,7 @@ def test_dataset_app_writes_and_resumes(tmp_path):
 # package's front (``jaxtoss/__init__.py``, the main job) sees everything (99).
 STAGES = {"flight": 1, "learning": 2, "robot": 3, "planning": 4, "motion": 5, "sim": 6,
           "studies": 7}
-UTILITIES = {"status", "_checks", "_precision", "_batching", "resources", "parallel"}
+UTILITIES = {"status", "_checks", "_precision", "_batching", "_packing", "resources", "parallel"}
 
 
 def _module_name(path, root):

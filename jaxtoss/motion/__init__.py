@@ -11,14 +11,15 @@ coordinated task-space DS of Eq. 31: reach, grab, retract; re-exports the toss D
 ``adaptation`` (beta of Eq. 38-39, alpha of Eq. 40-41), ``ik`` (the differential-IK QP with
 joint limits and the grasp equality), ``stroke`` (the toss stroke that ends in the planned
 release state), ``controller_config`` (the phases, statuses and settings), ``controller`` (the
-tick at 200 Hz). Imports only earlier stages.
+tick at 200 Hz), ``tick`` (``ControllerTick``: that tick as one cheap call for a loop driven
+from Python). Imports only earlier stages.
 """
 
 from jaxtoss.motion import savgol, kalman, noise, estimator_state, estimation  # noqa: I001 (order)
 from jaxtoss.motion import periodic  # noqa: I001 (stage order)
 from jaxtoss.motion import rotations, ds_config, toss_ds, ds  # noqa: I001 (stage order)
 from jaxtoss.motion import adaptation, ik, stroke  # noqa: I001 (stage order)
-from jaxtoss.motion import controller_config, controller  # noqa: I001 (stage order)
+from jaxtoss.motion import controller_config, controller, tick  # noqa: I001 (stage order)
 from jaxtoss.motion.controller import (
     Command,
     ControllerConfig,
@@ -36,6 +37,7 @@ from jaxtoss.motion.estimation import EstimatorConfig, EstimatorStatus, TargetEs
 from jaxtoss.motion.ik import IKConfig, ik_step
 from jaxtoss.motion.periodic import PeriodicConfig, PeriodicModel
 from jaxtoss.motion.stroke import Stroke, toss_stroke
+from jaxtoss.motion.tick import ControllerTick
 
 __all__ = [
     "Command",
@@ -43,6 +45,7 @@ __all__ = [
     "ControllerSetup",
     "ControllerState",
     "ControllerStatus",
+    "ControllerTick",
     "EstimatorConfig",
     "EstimatorStatus",
     "IKConfig",
@@ -71,6 +74,7 @@ __all__ = [
     "rotations",
     "savgol",
     "stroke",
+    "tick",
     "toss_ds",
     "toss_stroke",
 ]

@@ -10,9 +10,9 @@ that contained it would need a host callback every physics step.
 Why the agent's state is packed: the dispatch of a jitted call costs per argument leaf, and the
 agent's state has ~110 leaves (the models ~60): passed as pytrees they cost ~3 ms a tick on
 this machine, the agent's computation itself well under a millisecond. So the state lives
-on the device as one flat buffer per dtype (``_Packing``), donated to the next tick's call;
-the models are packed once per episode; the tick's inputs (``q``, ``dq``, the belt's deviation)
-go in as one array and its command comes back as one array.
+on the device as one flat buffer per dtype (``jaxtoss._packing.Packing``), donated to the
+next tick's call; the models are packed once per episode; the tick's inputs (``q``, ``dq``,
+the belt's deviation) go in as one array and its command comes back as one array.
 
 The agent's calls run on the host's CPU device whatever JAX's default device (a GPU's
 round trip every tick would cost more than the tick). Episodes of a batch are independent:
@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxtoss._packing import Packing
 from jaxtoss.motion import controller as C
 from jaxtoss.sim import agent as AG
 from jaxtoss.sim import drag as DR
@@ -49,42 +50,6 @@ __all__ = ["MujocoPlant", "run_episode", "run_episodes", "stack"]
 #: Entries of the tick's output vector: the joint-velocity command (14), then grasped,
 #: release, phase.
 _OUT_GRASPED, _OUT_RELEASE, _OUT_PHASE = 14, 15, 16
-
-
-class _Packing:
-    """A pytree of arrays as one flat buffer per dtype (hashable: static under jit).
-
-    ``pack`` and ``unpack`` run inside jit (slices and reshapes: no work for XLA).
-    """
-
-    def __init__(self, example):
-        leaves, self.treedef = jax.tree.flatten(example)
-        self.shapes = tuple(tuple(leaf.shape) for leaf in leaves)
-        self.dtypes = tuple(jnp.dtype(leaf.dtype) for leaf in leaves)
-        self.groups = tuple(sorted({d.name for d in self.dtypes}))
-        self._key = (self.treedef, self.shapes, self.dtypes)
-
-    def __hash__(self):
-        return hash(self._key)
-
-    def __eq__(self, other):
-        return isinstance(other, _Packing) and self._key == other._key
-
-    def pack(self, tree) -> tuple:
-        leaves = self.treedef.flatten_up_to(tree)
-        return tuple(jnp.concatenate([jnp.ravel(leaf).astype(g) for leaf, d in
-                                      zip(leaves, self.dtypes, strict=True) if d.name == g])
-                     for g in self.groups)
-
-    def unpack(self, buffers):
-        offsets = dict.fromkeys(self.groups, 0)
-        leaves = []
-        for shape, d in zip(self.shapes, self.dtypes, strict=True):
-            n, i = int(np.prod(shape, dtype=int)), offsets[d.name]
-            buf = buffers[self.groups.index(d.name)]
-            leaves.append(buf[i:i + n].reshape(shape))
-            offsets[d.name] = i + n
-        return self.treedef.unflatten(leaves)
 
 
 class _Programs:
@@ -104,7 +69,7 @@ class _Programs:
         example = jax.eval_shape(lambda m: start_tree(m, jax.random.key(0)),
                                  mp.treedef.unflatten([jax.ShapeDtypeStruct(s, d) for s, d in
                                                        zip(mp.shapes, mp.dtypes, strict=True)]))
-        sp = _Packing(example)
+        sp = Packing(example)
         self.models_packing, self.state_packing = mp, sp
 
         def start(mbuf, key):
@@ -200,7 +165,7 @@ class MujocoPlant:
         n_steps = self.scenario.n_control_steps * self.n_sub
         with _PROGRAMS_LOCK:
             return _programs(self.scenario, self.cfg.compiled_part(), n_steps, self.h,
-                             _Packing(models))
+                             Packing(models))
 
 
 def run_episode(plant: MujocoPlant, models: AG.Models, key, trace: bool = False,
