@@ -9,8 +9,13 @@ intervals, backend, device, date). One command regenerates it.
 
 A plain argparse app, not Hydra: its only inputs are folders, and it starts no JAX.
 
+Run directories are not in git: by default the rows of the existing table whose settings no
+run directory at hand covers are kept (``jaxtoss.studies.collect.merge_rows``), so re-running
+one study updates its rows and leaves the others; ``--fresh`` writes the run directories' rows
+only.
+
 Usage: ``python experiments/collect.py [RUN_DIR ...] [--page docs/results.md]
-[--table docs/results.csv] [--figures docs/figures] [--paper PATH]``.
+[--table docs/results.csv] [--figures docs/figures] [--paper PATH] [--fresh]``.
 """
 
 from __future__ import annotations
@@ -45,6 +50,9 @@ def main(argv=None) -> int:
     ap.add_argument("--page", default=str(ROOT / "docs" / "results.md"))
     ap.add_argument("--table", default=str(ROOT / "docs" / "results.csv"))
     ap.add_argument("--figures", default=str(ROOT / "docs" / "figures"))
+    ap.add_argument("--fresh", action="store_true",
+                    help="the rows of the run directories only (default: also the rows of the "
+                    "existing --table whose settings no run directory covers)")
     ap.add_argument("--paper", default=None,
                     help=f"reference/paper-results.md (default {PAPER}; the page is written "
                     "without the paper's figures when that default is absent)")
@@ -65,6 +73,13 @@ def main(argv=None) -> int:
     if pathlib.Path(args.paper).is_file():
         paper = collect.paper_results(args.paper)
     rows = collect.gather(args.runs)
+    kept = 0
+    if not args.fresh:
+        try:
+            rows, kept = collect.merge_rows(rows, collect.read_table(args.table))
+        except ValueError as e:
+            print(f"collect.py: {e}; use --fresh to write it anew", file=sys.stderr)
+            return 2
     if not rows:
         print(f"collect.py: no summary.json below {args.runs}", file=sys.stderr)
         return 1
@@ -88,8 +103,8 @@ def main(argv=None) -> int:
         command="python experiments/collect.py")
     page.parent.mkdir(parents=True, exist_ok=True)
     page.write_text(text)
-    print(f"collect.py: {len(rows)} rows; wrote {page}, {args.table}, "
-          f"{len(figures)} figure(s) in {args.figures}")
+    print(f"collect.py: {len(rows)} rows ({kept} kept from the earlier table); wrote {page}, "
+          f"{args.table}, {len(figures)} figure(s) in {args.figures}")
     return 0
 
 

@@ -559,3 +559,38 @@ def test_one_real_kinematic_episode_through_the_app(tmp_path):
     row = dict(zip(lines[0].split(","), lines[1].split(",")))
     assert s["summary"]["in_tray"]["count"] == int(row["in_tray"])
     assert s["summary"]["status_counts"][row["status_name"]] == 1
+
+
+def test_collect_keeps_the_earlier_tables_rows_for_settings_not_rerun(tmp_path):
+    """``merge_rows``: a re-run replaces its setting's row (another episode count, same
+    setting and backend), the earlier table's other rows stay, with their types after a round
+    trip through the CSV; a file that is not a results table is refused."""
+    ep = fake.simulate(sim.Scenario(), n_episodes=4, key=jax.random.key(0))
+    summary = json.loads(json.dumps(sim.summarize(ep), default=float))
+    base = {"state": "finished", "outcome": "ran", "study": "constant_speed", "section": "7.1",
+            "backend": "mujoco", "date": "2026-01-01", "summary": summary}
+    for name, speed, n in (("a", 0.1, 4), ("b", 0.2, 4)):
+        (tmp_path / "old" / name).mkdir(parents=True)
+        rec = dict(base, fingerprint=name, n_episodes=n,
+                   setting={"target_speed": speed, "adaptation": True, "belt": "constant"})
+        (tmp_path / "old" / name / runner.SUMMARY_FILE).write_text(json.dumps(rec))
+    table = tmp_path / "results.csv"
+    collect.write_table(collect.gather([tmp_path / "old"]), table)
+    earlier = collect.read_table(table)
+    assert [r["target_speed"] for r in earlier] == [0.1, 0.2]
+    assert earlier[0]["adaptation"] is True and earlier[0]["n_episodes"] == 4
+    assert earlier[0]["in_tray"] == pytest.approx(summary["in_tray"]["fraction"])
+    (tmp_path / "new").mkdir()
+    rec = dict(base, fingerprint="a100", date="2026-02-01", n_episodes=4,
+               setting={"target_speed": 0.1, "adaptation": True, "belt": "constant"})
+    (tmp_path / "new" / runner.SUMMARY_FILE).write_text(json.dumps(rec))
+    rows, kept = collect.merge_rows(collect.gather([tmp_path / "new"]), earlier)
+    assert kept == 1 and [r["target_speed"] for r in rows] == [0.1, 0.2]
+    assert rows[0]["date"] == "2026-02-01" and rows[1]["date"] == "2026-01-01"
+    kinematic = dict(earlier[0], backend="kinematic")  # another backend: not the same setting
+    _, kept = collect.merge_rows(collect.gather([tmp_path / "new"]), [kinematic])
+    assert kept == 1
+    (tmp_path / "bad.csv").write_text("a,b\n1,2\n")
+    with pytest.raises(ValueError, match="not a results table"):
+        collect.read_table(tmp_path / "bad.csv")
+    assert collect.read_table(tmp_path / "missing.csv") == []

@@ -6,10 +6,12 @@ fingerprint) and flattens it: the setting (belt, speed, object, adaptation, stra
 factor), the episode count, the mean landing error with its Student-t interval, the fractions
 within the radii and in the tray with their Wilson intervals (Sec. 7's statistics,
 ``jaxtoss.sim.summarize``), the statuses, backend, device, host, jax version and date.
-``write_table`` writes the rows as CSV; ``paper_results`` reads the paper's headline figures
-(``reference/paper-results.md``, rows R1-R13); ``draw_figures`` draws one PNG per study;
-``results_page`` writes the page: per experiment, the paper's figure quoted with its source
-beside jaxtoss's numbers.
+``write_table`` writes the rows as CSV and ``read_table`` reads them back; ``merge_rows``
+keeps an earlier table's rows for settings no run directory at hand covers (run directories are
+not in git: a re-run of one study must not drop the others from the page); ``paper_results``
+reads the paper's headline figures (``reference/paper-results.md``, rows R1-R13);
+``draw_figures`` draws one PNG per study; ``results_page`` writes the page: per experiment,
+the paper's figure quoted with its source beside jaxtoss's numbers.
 """
 
 from __future__ import annotations
@@ -24,8 +26,8 @@ from jaxtoss.sim.episodes import wilson_interval
 from jaxtoss.studies import runner as R
 from jaxtoss.studies import shards as SH
 
-__all__ = ["COLUMNS", "EXPERIMENTS", "draw_figures", "gather", "paper_results", "pooled",
-           "results_page", "write_table"]
+__all__ = ["COLUMNS", "EXPERIMENTS", "draw_figures", "gather", "merge_rows", "paper_results",
+           "pooled", "read_table", "results_page", "write_table"]
 
 #: The experiments of the page, in order: study name -> (heading, what the rows vary).
 EXPERIMENTS = {
@@ -137,14 +139,15 @@ def gather(paths: Iterable, *, include_failed: bool = True) -> list[dict]:
             if key not in newest or date >= newest[key][0]:
                 newest[key] = (date, _row(rec, f.parent))
 
-    def order(row):
-        v = row.get("factor_value")
-        return (row["study"] or "", str(row.get("factor") or ""),
-                _num(v) if _num(v) is not None else math.inf,
-                _num(row.get("target_speed")) or 0.0, str(row.get("object") or ""),
-                not row.get("adaptation"), str(row.get("strategy") or ""))
+    return sorted((r for _, r in newest.values()), key=_order)
 
-    return sorted((r for _, r in newest.values()), key=order)
+
+def _order(row):
+    v = row.get("factor_value")
+    return (row["study"] or "", str(row.get("factor") or ""),
+            _num(v) if _num(v) is not None else math.inf,
+            _num(row.get("target_speed")) or 0.0, str(row.get("object") or ""),
+            not row.get("adaptation"), str(row.get("strategy") or ""))
 
 
 def write_table(rows: Sequence[dict], path) -> pathlib.Path:
@@ -157,6 +160,57 @@ def write_table(rows: Sequence[dict], path) -> pathlib.Path:
         for r in rows:
             w.writerow({k: ("" if r.get(k) is None else r[k]) for k in COLUMNS})
     return path
+
+
+#: Columns read back as numbers (the rest are text; ``adaptation`` a bool).
+_TEXT = {"study", "section", "figures", "paper", "state", "outcome", "belt", "object",
+         "adaptation", "strategy", "factor", "statuses", "backend", "device", "host",
+         "jax_version", "git", "date", "error", "path"}
+_INTS = {"n_episodes", "landed"}
+
+
+def read_table(path) -> list[dict]:
+    """The rows of a table ``write_table`` wrote, with their types (numbers, integral factor
+    values as ints, ``adaptation`` a bool, empty cells None). A missing file gives no rows; a table without the
+    ``COLUMNS`` header raises ``ValueError``."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        return []
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        if tuple(reader.fieldnames or ()) != COLUMNS:
+            raise ValueError(f"{path}: not a results table (its header is not COLUMNS)")
+        rows = []
+        for raw in reader:
+            row = {}
+            for k in COLUMNS:
+                v = raw[k]
+                if v == "":
+                    row[k] = None
+                elif k == "adaptation":
+                    row[k] = v == "True"
+                elif k in _INTS or (k == "factor_value" and v.lstrip("-").isdigit()):
+                    row[k] = int(float(v))
+                elif k in _TEXT:
+                    row[k] = v
+                else:
+                    row[k] = _num(v) if _num(v) is not None else v
+            rows.append(row)
+    return rows
+
+
+def _setting_key(row) -> tuple:
+    return tuple(str(row.get(k)) for k in ("study", "backend", "belt", "target_speed", "object",
+                                           "adaptation", "strategy", "factor", "factor_value"))
+
+
+def merge_rows(gathered: Sequence[dict], earlier: Sequence[dict]) -> tuple[list[dict], int]:
+    """``gathered`` and the rows of ``earlier`` (a previous table) whose setting (study,
+    backend and every setting column) none of ``gathered`` has: ``(rows, kept)``, sorted as
+    ``gather`` sorts, ``kept`` the count taken from ``earlier``."""
+    have = {_setting_key(r) for r in gathered}
+    kept = [r for r in earlier if _setting_key(r) not in have]
+    return sorted([*gathered, *kept], key=_order), len(kept)
 
 
 def paper_results(path) -> dict[str, dict]:
