@@ -171,8 +171,8 @@ _INTS = {"n_episodes", "landed"}
 
 def read_table(path) -> list[dict]:
     """The rows of a table ``write_table`` wrote, with their types (numbers, integral factor
-    values as ints, ``adaptation`` a bool, empty cells None). A missing file gives no rows; a table without the
-    ``COLUMNS`` header raises ``ValueError``."""
+    values as ints, ``adaptation`` a bool, empty cells None). A missing file gives no rows; a
+    table without the ``COLUMNS`` header raises ``ValueError``."""
     path = pathlib.Path(path)
     if not path.is_file():
         return []
