@@ -4,7 +4,8 @@ Reference: the jitted ``controller_step`` on pytrees, tick by tick along the sam
 (the joint state integrated from the commands, ``q += dt dq``, a tray at 0.3 m/s), through the
 phases STANDBY -> REACH -> GRAB and TRANSPORT, and through the stroke, RELEASE and RETRACT.
 The two run the same function on the same inputs: commands and states agree to float32
-rounding of a different compilation (1e-5 rad/s; flags, phases and statuses exactly).
+rounding of a different compilation (1e-5 rad/s; flags, phases and statuses exactly), and to
+1e-9 in float64.
 """
 
 from __future__ import annotations
@@ -136,3 +137,35 @@ def test_packed_tick_rejects_misuse(cell):
         tick.init(short, setup.q_standby)
     with pytest.raises(ValueError, match=r"\(27,\)"):
         tick.command(np.zeros(14))
+
+
+def _as(dtype, tree):
+    return jax.tree.map(lambda a: jnp.asarray(a, dtype) if jnp.issubdtype(
+        jnp.asarray(a).dtype, jnp.floating) else a, tree)
+
+
+def test_packed_tick_in_float64_equals_controller_step(cell, x64):
+    """The same comparison in float64 (``jax_enable_x64``): the packed state and command keep
+    float64, and agree with the pytree step to 1e-9 through the stroke and release."""
+    robot, setup, mp = (_as(jnp.float64, t) for t in cell)
+    tick = ControllerTick(robot, setup, CFG)
+    assert tick.dtype == jnp.float64
+    k = int(mp.stroke.length) - 4
+    state = C.init_controller(mp, setup.q_standby)._replace(
+        phase=jnp.int32(Phase.TOSS), grasped=jnp.asarray(True), stroke_index=jnp.int32(k - 1),
+        dq_prev=mp.stroke.dq[k - 1])
+    tick.init(mp, setup.q_standby)
+    buf = jax.jit(tick._packing.pack)(state)
+    assert all(b.dtype != jnp.float32 for b in buf)
+    q = np.asarray(mp.stroke.q[k], np.float64)
+    est = _as(jnp.float64, _estimate(np.asarray(mp.intercept) - 0.5 * np.asarray(mp.direction)))
+    for i in range(6):
+        t = 2.0 + i * CFG.dt
+        state, ref = _step(state, jnp.asarray(q), jnp.zeros(14), est, mp, jnp.asarray(t),
+                           robot, setup)
+        buf, out = tick(buf, q, np.zeros(14), est, mp, t)
+        assert out.dtype == jnp.float64
+        cmd = tick.command(out)
+        np.testing.assert_allclose(cmd.dq, np.asarray(ref.dq), atol=1e-9, err_msg=f"tick {i}")
+        assert cmd.phase == int(ref.phase) and cmd.release == bool(ref.release)
+        q = q + CFG.dt * cmd.dq
