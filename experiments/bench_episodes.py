@@ -79,13 +79,12 @@ def tick_rows(models, cfg, repeats):
     # again for each call (the call donates it), outside the timed part.
     tick = ControllerTick(robot, setup, cfg.controller)
     tick.init(mplan, setup.q_standby)
-    pack = jax.jit(tick._packing.pack)
     zeros = np.zeros(14, np.float32)
     for name, st, qq in (("standby", state, setup.q_standby), ("toss stroke (IK QP)", toss, q)):
         qq = np.asarray(qq)
         times = []
         for i in range(repeats + 1):
-            buf = jax.block_until_ready(pack(st))
+            buf = jax.block_until_ready(tick.pack(st))
             t0 = time.perf_counter()
             _, out = tick(buf, qq, zeros, est, mplan, 0.0)
             ControllerTick.command(out)

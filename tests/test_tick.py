@@ -62,8 +62,8 @@ def _run_both(cell, state, q, tray0, t0, n):
     """``n`` ticks of both, each fed its own closed loop; the phases each passed."""
     robot, setup, mp = cell
     tick = ControllerTick(robot, setup, CFG)
-    buf = tick.init(mp, q)
-    buf = jax.jit(tick._packing.pack)(state)  # the same start state, packed
+    tick.init(mp, q)  # the layout
+    buf = tick.pack(state)  # the same start state, packed
     q_ref = q_tick = np.asarray(q, np.float32)
     phases = set()
     for i in range(n):
@@ -129,9 +129,11 @@ def test_packed_tick_rejects_misuse(cell):
     tick = ControllerTick(robot, setup)
     with pytest.raises(ValueError, match="init"):
         tick(None, setup.q_standby, np.zeros(14), _estimate(TRAY), mp, 0.0)
-    with pytest.raises(ValueError, match=r"shape \(14,\)"):
+    with pytest.raises(ValueError, match=r"q must have shape \(14,\)"):
         tick.init(mp, np.zeros(7))
-    tick.init(mp, setup.q_standby)
+    buf = tick.init(mp, setup.q_standby)
+    with pytest.raises(ValueError, match=r"dq must have shape \(14,\)"):
+        tick(buf, setup.q_standby, np.zeros(7), _estimate(TRAY), mp, 0.0)
     short = mp._replace(stroke=mp.stroke._replace(q=mp.stroke.q[:10], dq=mp.stroke.dq[:10]))
     with pytest.raises(ValueError, match="other shapes"):
         tick.init(short, setup.q_standby)
@@ -155,7 +157,7 @@ def test_packed_tick_in_float64_equals_controller_step(cell, x64):
         phase=jnp.int32(Phase.TOSS), grasped=jnp.asarray(True), stroke_index=jnp.int32(k - 1),
         dq_prev=mp.stroke.dq[k - 1])
     tick.init(mp, setup.q_standby)
-    buf = jax.jit(tick._packing.pack)(state)
+    buf = tick.pack(state)
     assert all(b.dtype != jnp.float32 for b in buf)
     q = np.asarray(mp.stroke.q[k], np.float64)
     est = _as(jnp.float64, _estimate(np.asarray(mp.intercept) - 0.5 * np.asarray(mp.direction)))

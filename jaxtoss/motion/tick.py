@@ -20,7 +20,8 @@ tick, as to ``controller_step``.
         command = tick.command(out)                  # Command of numpy arrays (host)
 
 ``tick.state(state)`` unpacks the state (a ``ControllerState``) when it is wanted, e.g. for a
-log. Results equal ``controller_step``'s (``tests/test_tick.py``).
+log; ``tick.pack(controller_state)`` packs one, e.g. to start from a given phase. Results
+equal ``controller_step``'s (``tests/test_tick.py``).
 
 References:
   M. Bombile, A. Billard, Sec. 6 (the controller: ``jaxtoss.motion.controller``).
@@ -81,6 +82,7 @@ class ControllerTick:
         self._step = jax.jit(self._step_kernel, static_argnums=0, donate_argnums=1)
         self._unpack = jax.jit(lambda packing, buffers: packing.unpack(buffers),
                                static_argnums=0)
+        self._pack = jax.jit(lambda packing, state: packing.pack(state), static_argnums=0)
 
     # ---- kernels (inside jit) --------------------------------------------------------------
     def _init_kernel(self, packing, plan, q):
@@ -112,9 +114,7 @@ class ControllerTick:
           plan: ``MotionPlan`` (``motion_plan``); later plans must have its shapes.
           q: (14,) joint positions, left arm first.
         """
-        q = jnp.asarray(q, self.dtype)
-        if q.shape != (14,):
-            raise ValueError(f"ControllerTick.init: q must have shape (14,), got {q.shape}")
+        q = jnp.asarray(self._joints(q, "q"))
         return self._init(self._layout(plan), plan, q)
 
     def __call__(self, state: tuple, q, dq, estimate: TargetEstimate, plan: MotionPlan, time,
@@ -135,21 +135,33 @@ class ControllerTick:
           ``(state, out)``: the packed new state and (27,) the command as one vector
           (``command`` reads it).
         """
-        if self._packing is None:
-            raise ValueError("ControllerTick: call init(plan, q) before the first tick")
-        return self._step(self._packing, state, self._host(q), self._host(dq), estimate, plan,
-                          self._host(time), self.robot, self.setup, periodic)
+        self._check_init()
+        return self._step(self._packing, state, self._joints(q, "q"), self._joints(dq, "dq"),
+                          estimate, plan, np.asarray(time, self.dtype), self.robot,
+                          self.setup, periodic)
 
-    def _host(self, x):
+    def _check_init(self):
+        if self._packing is None:
+            raise ValueError("ControllerTick: call init(plan, q) first")
+
+    def _joints(self, x, name):
         # numpy in, no jnp call: a jnp conversion on the host is a dispatch of its own
         # (~70 us on the dev CPU), more than the packed tick's whole call overhead.
-        return x if isinstance(x, jax.Array) and x.dtype == self.dtype else np.asarray(
+        x = x if isinstance(x, jax.Array) and x.dtype == self.dtype else np.asarray(
             x, self.dtype)
+        if x.shape != (14,):
+            raise ValueError(f"ControllerTick: {name} must have shape (14,), got {x.shape}")
+        return x
+
+    def pack(self, state: ControllerState) -> tuple:
+        """A ``ControllerState`` (of the first plan's shapes) as the packed state a tick
+        takes, e.g. to start the loop from a given phase."""
+        self._check_init()
+        return self._pack(self._packing, state)
 
     def state(self, state: tuple) -> ControllerState:
         """The ``ControllerState`` of a packed state (not consumed)."""
-        if self._packing is None:
-            raise ValueError("ControllerTick: call init(plan, q) first")
+        self._check_init()
         return self._unpack(self._packing, state)
 
     @staticmethod

@@ -162,7 +162,7 @@ def write_table(rows: Sequence[dict], path) -> pathlib.Path:
     return path
 
 
-#: Columns read back as numbers (the rest are text; ``adaptation`` a bool).
+#: Columns read back as text (``adaptation`` as a bool); ``_INTS`` as ints, the rest as numbers.
 _TEXT = {"study", "section", "figures", "paper", "state", "outcome", "belt", "object",
          "adaptation", "strategy", "factor", "statuses", "backend", "device", "host",
          "jax_version", "git", "date", "error", "path"}
