@@ -24,9 +24,11 @@ call takes longer than ``--cap`` seconds. Each size reports the median of ``--re
 after one compiling call. With XLA's cost analysis of the compiled program (flops and bytes
 of one pass of its loop bodies: a lower bound where loops iterate) the largest batch also
 gets its achieved flop rate and memory traffic, as a fraction of ``--peak-flops`` and
-``--peak-bandwidth`` (default: the H100 SXM's 67 TFLOP/s fp32 and 3.35 TB/s).
+``--peak-bandwidth`` (default: the H100 SXM's 67 TFLOP/s fp32 and 3.35 TB/s; 4.8 TB/s on an
+H200). The JSON file is written after every kernel; a run given an existing file of the same
+device skips the kernels it holds (a cut-short run resumes).
 
-    python experiments/bench_scaling.py --json scaling.json      # this device
+    python experiments/bench_scaling.py --json scaling.json      # this device (resumes)
     python experiments/bench_scaling.py --plot cpu.json gpu.json  # docs/figures/scaling.png
 """
 
@@ -144,11 +146,17 @@ def _cost(spec, seconds):
         return None
 
 
-def run(kernels, max_sizes, cap, repeats, seed=0):
+def run(kernels, max_sizes, cap, repeats, seed=0, out=None, save=None):
+    """Measure each kernel in turn; ``out`` (an earlier result of this device) is extended and
+    its kernels skipped, and ``save(out)`` is called after every kernel, so a run cut short
+    keeps what it measured and a re-run with the same file resumes."""
     rng = np.random.default_rng(seed)
-    out = {"device": device_name(), "jax": jax.__version__, "date": time.strftime("%Y-%m-%d"),
-           "kernels": {}}
+    out = out or {"device": device_name(), "jax": jax.__version__,
+                  "date": time.strftime("%Y-%m-%d"), "kernels": {}}
     for name in kernels:
+        if name in out["kernels"]:
+            print(f"{name}: measured before, skipped")
+            continue
         rows, n = [], 100 if name == "em" else 1
         spec = None
         while n <= max_sizes[name]:
@@ -170,6 +178,8 @@ def run(kernels, max_sizes, cap, repeats, seed=0):
         if spec is not None and spec[0] is not None:
             entry["cost"] = _cost(*spec)
         out["kernels"][name] = entry
+        if save is not None:
+            save(out)
     return out
 
 
@@ -229,7 +239,8 @@ def main():
     p.add_argument("--cap", type=float, default=20.0, help="stop growing past this call time")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--peak-flops", type=float, default=67e12)
-    p.add_argument("--peak-bandwidth", type=float, default=3.35e12)
+    p.add_argument("--peak-bandwidth", type=float,
+                   help="default: 4.8e12 on an H200, else the H100 SXM's 3.35e12")
     p.add_argument("--json", help="write the results here")
     p.add_argument("--plot", nargs="+", help="plot these result files instead of running")
     p.add_argument("--out", default=str(ROOT / "docs" / "figures" / "scaling.png"))
@@ -240,10 +251,20 @@ def main():
     base = DEFAULT_MAX_GPU if jax.default_backend() == "gpu" else DEFAULT_MAX_CPU
     kernels = [k for k in a.kernels.split(",") if k]
     max_sizes = {k: int(getattr(a, f"max_{k}") or a.max or base[k]) for k in kernels}
-    result = run(kernels, max_sizes, a.cap, a.repeats)
-    table(result, a.peak_flops, a.peak_bandwidth)
-    if a.json:
-        pathlib.Path(a.json).write_text(json.dumps(result, indent=1))
+    path = pathlib.Path(a.json) if a.json else None
+    earlier = None
+    if path is not None and path.exists():
+        earlier = json.loads(path.read_text())
+        if earlier.get("device") != device_name():
+            raise SystemExit(f"{path} was measured on {earlier.get('device')}, not here")
+
+    def save(result):
+        path.write_text(json.dumps(result, indent=1))
+
+    result = run(kernels, max_sizes, a.cap, a.repeats, out=earlier,
+                 save=save if path is not None else None)
+    bandwidth = a.peak_bandwidth or (4.8e12 if "H200" in result["device"] else 3.35e12)
+    table(result, a.peak_flops, bandwidth)
 
 
 if __name__ == "__main__":
