@@ -186,7 +186,7 @@ def test_decisive_labeller_stages(shipped):
                      landing_error=np.where(st == 0, 0.001, np.inf),
                      iterations=np.full(n, 7, np.int32))
 
-    labels = WL.LabelConfig(restarts=2, restart_iterations=99)
+    labels = WL.LabelConfig(restarts=2, restart_iterations=99, witness_restarts=0)
     f = WL.decisive_labeller(labels=labels, bound=shipped, solve=solve)
     x = np.array([[3.0, 0, 0.25], [0.6, 0, 0.3], [0.7, 0.1, 0.3], [0.65, -0.1, 0.2],
                   [0.62, 0.0, 0.1]], np.float32)
@@ -199,8 +199,68 @@ def test_decisive_labeller_stages(shipped):
     assert out.attempts.tolist() == [0, 2, 1, 2, 1] and out.iterations[1] == 14
     # no restarts: the undecided ones stay undecided and are reported as such
     calls.clear()
-    out = WL.decisive_labeller(labels=WL.LabelConfig(restarts=0), bound=shipped,
-                               solve=solve)(x, 0.0224)
+    out = WL.decisive_labeller(labels=WL.LabelConfig(restarts=0, witness_restarts=0),
+                               bound=shipped, solve=solve)(x, 0.0224)
     assert WL.undecided(out.status).sum() == 2 and len(calls) == 1
     with pytest.raises(ValueError):
         WL.LabelConfig(restarts=-1)
+
+
+def test_witness_order_is_the_lowest_launch_speed_first():
+    """Against a brute-force reference: the drag-free minimum launch speed from each pool
+    position, sqrt(g (dz + sqrt(dz^2 + r^2))) (the bottom of the speed-angle curve)."""
+    rng = np.random.default_rng(1)
+    pool = rng.uniform([0.2, -0.5, 0.0], [0.8, 0.5, 1.1], (50, 3))
+    targets = rng.uniform([0.6, -1.0, -0.5], [1.6, 1.0, 1.2], (7, 3))
+    order = WL.witness_order(targets, pool, 5)
+    assert order.shape == (7, 5)
+    for t, row in zip(targets, order, strict=True):
+        speed = []
+        for p in pool:  # the minimum over launch angles, by a fine scan
+            d = t - p
+            r, dz = math.hypot(d[0], d[1]), d[2]
+            th = np.linspace(-1.55, 1.55, 20001)
+            denom = 2 * np.cos(th) ** 2 * (r * np.tan(th) - dz)
+            v2 = np.where(denom > 0, 9.81 * r ** 2 / np.where(denom > 0, denom, 1), np.inf)
+            speed.append(v2.min())
+        np.testing.assert_array_equal(row, np.argsort(speed)[:5])
+    assert WL.witness_order(targets, pool[:3], 5).shape == (7, 3)
+
+
+def test_witness_restarts_start_each_point_from_its_own_pool_member(shipped):
+    """Undecided points are solved again, each from the pool configuration of its attempt's
+    rank, with the longer budget, before the fixed-position restarts."""
+    calls = []
+
+    def solve(x, eta, *, config, q0=None, **_):
+        calls.append((np.asarray(x).copy(), config.max_iterations,
+                      None if q0 is None else np.asarray(q0).copy()))
+        n = len(x)
+        if q0 is None:
+            st = np.where(np.arange(n) % 2 == 0, ReleaseStatus.NOT_CONVERGED,
+                          ReleaseStatus.FEASIBLE)
+        else:  # decided on the second witness attempt
+            st = np.full(n, ReleaseStatus.NOT_CONVERGED if len(calls) == 2
+                         else ReleaseStatus.NO_FEASIBLE_VELOCITY)
+        return _Stub(feasible=st == 0, status=st.astype(np.int32),
+                     landing_error=np.where(st == 0, 0.001, np.inf),
+                     iterations=np.full(n, 7, np.int32))
+
+    labels = WL.LabelConfig(restarts=2, restart_iterations=99, witness_restarts=3,
+                            witness_pool=64, certificate=False)
+    x = np.array([[0.9, 0, 0.9], [0.6, 0, 0.3], [1.2, 0.3, -0.2], [0.65, -0.1, 0.2]],
+                 np.float32)
+    out = WL.decisive_labeller(labels=labels, solve=solve)(x, 0.0224)
+    q_pool, p_pool = WL.witness_pool(release._default_robot(), labels, 0.26)
+    order = WL.witness_order(x[[0, 2]], p_pool, 3)
+    assert len(calls) == 3  # first solve, two witness rounds; no fixed restarts needed
+    for k in (1, 2):
+        xs, its, q0 = calls[k]
+        np.testing.assert_array_equal(xs, x[[0, 2]])
+        assert its == 99 and q0.shape == (2, 14)
+        np.testing.assert_array_equal(q0, q_pool[order[:, k - 1]])
+    assert out.status.tolist() == [int(ReleaseStatus.NO_FEASIBLE_VELOCITY), 0,
+                                   int(ReleaseStatus.NO_FEASIBLE_VELOCITY), 0]
+    assert out.attempts.tolist() == [3, 1, 3, 1]
+    with pytest.raises(ValueError, match="witness_restarts"):
+        WL.LabelConfig(witness_restarts=-1)

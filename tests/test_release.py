@@ -358,6 +358,26 @@ def test_loop_and_vmap_batches_agree():
         R.solve_release_batch(targets, ETA, method="pmap")
 
 
+def test_one_start_per_point_equals_single_solves():
+    """``q0`` (n, 14): each point solved from its own start, as ``solve_release`` from it."""
+    robot = R._default_robot()
+    targets = np.array([[0.8, -0.1, 0.25], [0.72, 0.31, 0.25]])
+    starts = np.stack([np.asarray(R.grasp_configuration(robot, np.array(p))[0])
+                       for p in ((0.55, 0.0, 0.45), (0.4, 0.15, 0.25))])
+    singles = [R.solve_release(t, ETA, q0=q) for t, q in zip(targets, starts, strict=True)]
+    assert not np.allclose(singles[0].q, R.solve_release(targets[0], ETA).q, atol=1e-3)
+    for method in ("loop", "vmap"):
+        out = R.solve_release_batch(targets, ETA, q0=starts, method=method)
+        for i, one in enumerate(singles):
+            assert int(out.status[i]) == int(one.status)
+            assert abs(int(out.iterations[i]) - int(one.iterations)) <= 2
+            np.testing.assert_allclose(out.position[i], one.position, atol=2e-3)
+    with pytest.raises(ValueError, match="q0"):
+        R.solve_release_batch(targets, ETA, q0=starts[:1])
+    with pytest.raises(ValueError, match="q0"):
+        R.solve_release(targets[0], ETA, q0=starts)
+
+
 def test_bad_arguments_raise():
     with pytest.raises(ValueError, match="landing_position"):
         R.solve_release(np.zeros(2), ETA)

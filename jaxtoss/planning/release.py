@@ -385,15 +385,18 @@ def _solve_one(robot, tmap, target, eta, q0, r_des, box_width, cfg, backend):
 
 @functools.partial(jax.jit, static_argnames=("cfg", "backend"))
 def _solve_many(robot, tmap, target, eta, q0, r_des, box_width, cfg, backend):
+    """vmapped solves; ``q0`` (14,) shared or (n, 14) one start per point."""
     fn = functools.partial(_guarded_kernel, robot, tmap, cfg=cfg, backend=backend)
-    return jax.vmap(lambda t, e: fn(t, e, q0, r_des, box_width))(target, eta)
+    return jax.vmap(lambda t, e, q: fn(t, e, q, r_des, box_width),
+                    in_axes=(0, 0, 0 if q0.ndim == 2 else None))(target, eta, q0)
 
 
 @functools.lru_cache(maxsize=32)
 def _sharded_many(cfg, backend):
     """``_solve_many`` with the batch last, one function object per settings (so that
-    ``parallel.shard_apply`` compiles once per settings and device set)."""
-    def fn(robot, tmap, q0, r_des, box_width, target, eta):
+    ``parallel.shard_apply`` compiles once per settings and device set); ``q0`` is (n, 14),
+    split with the batch."""
+    def fn(robot, tmap, r_des, box_width, target, eta, q0):
         return _solve_many(robot, tmap, target, eta, q0, r_des, box_width, cfg, backend)
 
     return fn
@@ -404,7 +407,8 @@ def _solve_loop(robot, tmap, target, eta, q0, r_des, box_width, cfg, backend):
     target, eta = np.asarray(target), np.asarray(eta)
     outs = []
     for i in range(target.shape[0]):
-        outs.append(_solve_one(robot, tmap, target[i], eta[i], q0, r_des, box_width, cfg,
+        qi = q0[i] if q0.ndim == 2 else q0
+        outs.append(_solve_one(robot, tmap, target[i], eta[i], qi, r_des, box_width, cfg,
                                backend))
     return jax.tree.map(lambda *a: jnp.stack(a), *outs)
 
@@ -480,6 +484,8 @@ def solve_release(landing_position, eta, *, robot: DualArm | None = None, q0=Non
     dtype = jnp.result_type(jnp.asarray(landing_position), jnp.float32)
     robot, tmap, q0, r_des, width = _inputs(robot, throwing_map_, q0, release_orientation,
                                             box_size, dtype)
+    if q0.shape != (14,):
+        raise ValueError(f"q0: expected (14,), got {tuple(q0.shape)}")
     return _solve_one(robot, tmap, jnp.asarray(landing_position, dtype), jnp.asarray(eta, dtype),
                       q0, r_des, width, config, backend)
 
@@ -494,6 +500,8 @@ def solve_release_batch(landing_positions, eta, *, robot: DualArm | None = None,
     Args:
       landing_positions: (N, 3) landing points.
       eta: (N,) or () drag parameters.
+      q0: (14,) one start for every point, or (N, 14) one start per point (the restarts of
+        ``workspace_labels``); None: ``default_start``.
       chunk_size: solve in chunks of this many points (memory); None: all at once.
       method: ``"vmap"`` (one vectorised solve: every member runs as many SQP iterations as
         the slowest, and both sides of every branch are computed; the fast choice on a GPU;
@@ -526,10 +534,12 @@ def solve_release_batch(landing_positions, eta, *, robot: DualArm | None = None,
     robot, tmap, q0, r_des, width = _inputs(robot, throwing_map_, q0, release_orientation,
                                             box_size, dtype)
     n = x.shape[0]
+    if q0.ndim not in (1, 2) or (q0.ndim == 2 and q0.shape[0] != n):
+        raise ValueError(f"q0: expected (14,) or ({n}, 14), got {tuple(q0.shape)}")
     if n == 0:  # nothing to solve: empty leaves of the right shapes
         one = functools.partial(_solve_one, cfg=config, backend=backend)
         shapes = jax.eval_shape(one, robot, tmap, jnp.zeros(3, dtype), jnp.zeros((), dtype),
-                                q0, r_des, width)
+                                jnp.zeros(14, dtype), r_des, width)
         return jax.tree.map(lambda a: jnp.zeros((0,) + a.shape, a.dtype), shapes)
     chunk = n if chunk_size is None else int(chunk_size)
     if chunk < 1:
@@ -538,11 +548,13 @@ def solve_release_batch(landing_positions, eta, *, robot: DualArm | None = None,
         from jaxtoss import parallel  # noqa: PLC0415 (only sharded batches need it)
 
         fn = _sharded_many(config, backend)
-        parts = [parallel.shard_apply(fn, (x[s:s + chunk], e[s:s + chunk]),
-                                      (robot, tmap, q0, r_des, width), devices=devices)
+        q_all = jnp.broadcast_to(q0, (n, 14))
+        parts = [parallel.shard_apply(fn, (x[s:s + chunk], e[s:s + chunk], q_all[s:s + chunk]),
+                                      (robot, tmap, r_des, width), devices=devices)
                  for s in range(0, n, chunk)]
     else:
         solve = _solve_many if method == "vmap" else _solve_loop
-        parts = [solve(robot, tmap, x[s:s + chunk], e[s:s + chunk], q0, r_des, width, config,
+        parts = [solve(robot, tmap, x[s:s + chunk], e[s:s + chunk],
+                       q0[s:s + chunk] if q0.ndim == 2 else q0, r_des, width, config,
                        backend) for s in range(0, n, chunk)]
     return jax.tree.map(lambda *a: jnp.concatenate(a), *parts)

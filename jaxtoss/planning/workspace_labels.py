@@ -9,11 +9,20 @@ the target. ``decisive_labeller`` labels in three stages:
    release can reach (the joint-velocity limits bound the box speed, drag only shortens the
    flight) is ``NO_FEASIBLE_VELOCITY`` with certainty, without solving (``iterations`` 0);
 2. **solver**: ``solve_release_batch`` with the given settings on the rest;
-3. **restarts**, for the undecided points only: the solver again from other start
-   configurations (the box held at ``LabelConfig.restart_positions``, level, through the grasp
-   IK ``grasp_configuration``) with the longer budget ``restart_iterations``; a point keeps the
-   first decided result (``iterations`` adds up over the attempts). What stays undecided is
-   counted by the caller (the statuses are kept).
+3. **witness restarts**, for the undecided points only: the solver again, each point from
+   its own start, with the longer budget ``restart_iterations``. The starts come from a pool
+   of ``witness_pool`` configurations that hold the box level (drawn as the reach bound draws
+   its configurations, ``reach_bound.sample_configurations``); attempt ``k`` of a point
+   starts from the pool member with the ``k``-th lowest drag-free minimum launch speed to it,
+   ``v^2 = g (dz + sqrt(dz^2 + r^2))`` from the held box (the configurations the certificate
+   has to allow: the box held high or far forward, where the default start's local solver
+   never goes);
+4. **restarts** at fixed positions, for what is still undecided: the box held at
+   ``LabelConfig.restart_positions``, level, through the grasp IK ``grasp_configuration``,
+   with the same longer budget.
+
+A point keeps the first decided result (``iterations`` adds up over the attempts). What
+stays undecided is counted by the caller (the statuses are kept).
 
 The settings are ``LabelConfig``, nested in ``WorkspaceConfig.labels`` (the Hydra group
 ``workspace``: ``workspace.labels.restarts=...``).
@@ -34,7 +43,8 @@ from jaxtoss.planning import reach_bound
 from jaxtoss.planning.release_config import ReleaseConfig, ReleaseStatus
 from jaxtoss.robot.closure import PAPER_BOX_SIZE
 
-__all__ = ["UNDECIDED", "DecisiveLabels", "LabelConfig", "decisive_labeller", "undecided"]
+__all__ = ["UNDECIDED", "DecisiveLabels", "LabelConfig", "decisive_labeller", "undecided",
+           "witness_order", "witness_pool"]
 
 UNDECIDED = (int(ReleaseStatus.NOT_CONVERGED), int(ReleaseStatus.QP_FAILED))
 """Statuses that say nothing about the target: the solver did not finish."""
@@ -55,6 +65,10 @@ class LabelConfig:
       restart_iterations: ``max_iterations`` of the restarts.
       restart_positions: box centres (m) of the restart starts, flat ``(x, y, z, ...)``,
         tried in order (cycled).
+      witness_restarts: at most this many solves of an undecided point from its own pool
+        starts (0: none), before the fixed-position restarts.
+      witness_pool: configurations drawn for the pool (about 40 % hold the box).
+      witness_seed: PRNG seed of the pool.
       reach: how the reach table is built (``reach_bound.ReachBoundConfig``; the shipped one
         is ``assets/reach_bound.npz``).
     """
@@ -63,11 +77,19 @@ class LabelConfig:
     restarts: int = 4
     restart_iterations: int = 150
     restart_positions: tuple[float, ...] = RESTART_POSITIONS
+    witness_restarts: int = 4
+    witness_pool: int = 4000
+    witness_seed: int = 0
     reach: reach_bound.ReachBoundConfig = reach_bound.ReachBoundConfig()
 
     def __post_init__(self):
         if not int(self.restarts) >= 0:
             raise ValueError(f"restarts: need an int >= 0, got {self.restarts!r}")
+        if not int(self.witness_restarts) >= 0:
+            raise ValueError(f"witness_restarts: need an int >= 0, got "
+                             f"{self.witness_restarts!r}")
+        if self.witness_restarts and not int(self.witness_pool) >= 1:
+            raise ValueError(f"witness_pool: need >= 1, got {self.witness_pool!r}")
         if not int(self.restart_iterations) >= 1:
             raise ValueError(f"restart_iterations: need >= 1, got {self.restart_iterations!r}")
         pos = tuple(float(v) for v in self.restart_positions)
@@ -106,6 +128,26 @@ def undecided(status) -> np.ndarray:
     return np.isin(np.asarray(status), UNDECIDED)
 
 
+def witness_pool(robot, labels: LabelConfig, box_width: float):
+    """The pool of the witness restarts: ``(q (m, 14), box centre (m, 3))``, level grasps."""
+    cfg = dataclasses.replace(labels.reach, n_configurations=int(labels.witness_pool),
+                              orientation_tol=0.0, box_width=float(box_width))
+    return reach_bound.sample_configurations(robot, jax.random.key(int(labels.witness_seed)),
+                                             int(labels.witness_pool), cfg)
+
+
+def witness_order(targets, positions, k: int) -> np.ndarray:
+    """(n, k) indices into the pool: per target, the ``k`` box positions with the lowest
+    drag-free minimum launch speed ``g (dz + sqrt(dz^2 + r^2))`` to it, lowest first."""
+    t = np.asarray(targets, np.float64)[:, None, :]
+    p = np.asarray(positions, np.float64)[None, :, :]
+    dz = t[..., 2] - p[..., 2]
+    v2 = dz + np.sqrt(dz ** 2 + np.sum((t[..., :2] - p[..., :2]) ** 2, -1))
+    k = min(int(k), v2.shape[1])
+    part = np.argpartition(v2, k - 1, axis=1)[:, :k]
+    return np.take_along_axis(part, np.argsort(np.take_along_axis(v2, part, 1), 1), 1)
+
+
 def decisive_labeller(config: ReleaseConfig = ReleaseConfig(),
                       labels: LabelConfig = LabelConfig(), *, backend: str = "jax",
                       box_size=PAPER_BOX_SIZE, robot=None, bound=None, solve=None, **kwargs):
@@ -131,7 +173,7 @@ def decisive_labeller(config: ReleaseConfig = ReleaseConfig(),
         bound.max_release_spin >= config.max_release_spin - 1e-12)
     longer = dataclasses.replace(config, max_iterations=max(int(labels.restart_iterations),
                                                             config.max_iterations))
-    starts = []
+    starts, pool = [], []
     method = kwargs.get("method")
     pad = method == "vmap" or (method is None and jax.default_backend() != "cpu")
 
@@ -143,6 +185,12 @@ def decisive_labeller(config: ReleaseConfig = ReleaseConfig(),
                 box_size=box_size)
             starts.append(np.asarray(q) if float(res) < 1e-4 else None)
         return starts[k]
+
+    def witnesses():
+        if not pool:
+            pool.append(witness_pool(robot if robot is not None else release._default_robot(),
+                                     labels, np.asarray(box_size, np.float64)[1]))
+        return pool[0]
 
     def labeller(points, eta):
         x = np.asarray(points)
@@ -158,7 +206,10 @@ def decisive_labeller(config: ReleaseConfig = ReleaseConfig(),
         def run(idx, q0, cfg):
             if pad:  # a vmapped solve compiles per batch size: pad to a power of two
                 m = min(n, 1 << max(int(len(idx)) - 1, 0).bit_length())
-                idx = np.concatenate([idx, np.repeat(idx[:1], m - len(idx))])
+                extra = m - len(idx)
+                idx = np.concatenate([idx, np.repeat(idx[:1], extra)])
+                if q0 is not None and np.ndim(q0) == 2:
+                    q0 = np.concatenate([q0, np.repeat(q0[:1], extra, 0)])
             res = solve(x[idx], eta, config=cfg, backend=backend, box_size=box_size,
                         robot=robot, q0=q0, **kwargs)
             feasible[idx] = np.asarray(res.feasible)
@@ -170,6 +221,16 @@ def decisive_labeller(config: ReleaseConfig = ReleaseConfig(),
         todo = np.nonzero(~cert)[0]
         if todo.size:
             run(todo, None, config)
+        todo = np.nonzero(~cert & undecided(status))[0]
+        if todo.size and labels.witness_restarts:
+            q_pool, p_pool = witnesses()
+            order = witness_order(x[todo], p_pool, labels.witness_restarts) if len(p_pool) \
+                else np.zeros((len(todo), 0), int)
+            for k in range(order.shape[1]):
+                left = undecided(status[todo])
+                if not left.any():
+                    break
+                run(todo[left], q_pool[order[left, k]], longer)
         for k in range(int(labels.restarts)):
             todo = np.nonzero(~cert & undecided(status))[0]
             if not todo.size:
