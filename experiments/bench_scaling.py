@@ -25,7 +25,7 @@ after one compiling call. With XLA's cost analysis of the compiled program (flop
 of one pass of its loop bodies: a lower bound where loops iterate) the largest batch also
 gets its achieved flop rate and memory traffic, as a fraction of ``--peak-flops`` and
 ``--peak-bandwidth`` (default: the H100 SXM's 67 TFLOP/s fp32 and 3.35 TB/s; 4.8 TB/s on an
-H200). The JSON file is written after every kernel; a run given an existing file of the same
+H200). The JSON file is written after every size; a run given an existing file of the same
 device skips the kernels it holds (a cut-short run resumes).
 
     python experiments/bench_scaling.py --json scaling.json      # this device (resumes)
@@ -148,17 +148,20 @@ def _cost(spec, seconds):
 
 def run(kernels, max_sizes, cap, repeats, seed=0, out=None, save=None):
     """Measure each kernel in turn; ``out`` (an earlier result of this device) is extended and
-    its kernels skipped, and ``save(out)`` is called after every kernel, so a run cut short
-    keeps what it measured and a re-run with the same file resumes."""
+    its completed kernels skipped, and ``save(out)`` is called after every size, so a run cut
+    short keeps what it measured and a re-run with the same file resumes (a kernel cut short
+    is measured again)."""
     rng = np.random.default_rng(seed)
     out = out or {"device": device_name(), "jax": jax.__version__,
                   "date": time.strftime("%Y-%m-%d"), "kernels": {}}
     for name in kernels:
-        if name in out["kernels"]:
+        if out["kernels"].get(name, {}).get("complete", True) and name in out["kernels"]:
             print(f"{name}: measured before, skipped")
             continue
         rows, n = [], 100 if name == "em" else 1
         spec = None
+        entry = {"rows": rows, "unit": UNIT.get(name, "per s"), "complete": False}
+        out["kernels"][name] = entry
         while n <= max_sizes[name]:
             try:
                 call, spec_n = MAKERS[name](n, rng)
@@ -171,13 +174,14 @@ def run(kernels, max_sizes, cap, repeats, seed=0, out=None, save=None):
             spec = (spec_n, t)
             print(f"{name:10s} n={n:>9d}  {t * 1e3:10.3f} ms  {scale / t:12.4g} "
                   f"{UNIT.get(name, 'per s')}", flush=True)
+            if save is not None:
+                save(out)
             if t > cap:
                 break
             n *= 10
-        entry = {"rows": rows, "unit": UNIT.get(name, "per s")}
+        entry["complete"] = True
         if spec is not None and spec[0] is not None:
             entry["cost"] = _cost(*spec)
-        out["kernels"][name] = entry
         if save is not None:
             save(out)
     return out
