@@ -24,6 +24,8 @@ split_seed: 0                 # of the held-out split's key
 fit_seed: 0                   # of EM's k-means++ key
 eta: null                     # 1/m; null: the object's (one model per eta)
 backend: null                 # QP backend of the labelling solver; null: solve_release_batch's
+method: null                  # solve_release_batch's method (vmap | loop | queue); null: its
+                              # default for the device
 devices: null                 # split each chunk, and the EM fit's data, over this many local
                               # devices (vmap solves; jaxtoss.parallel); null: the default device
 x64: false

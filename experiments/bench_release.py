@@ -9,7 +9,8 @@ Rows, all in one process (machines here are noisy: compare ratios within a run):
   today's ``check_release``, so a state that lets the grasp drift counts as infeasible);
 * the closure of the returned grasps: worst pad-distance error, relative rotation, box
   orientation and spin among the feasible states;
-* ``solve_release_batch`` (jax backend, ``method`` loop on a CPU / vmap on a GPU) over
+* ``solve_release_batch`` (jax backend, ``--method`` loop on a CPU / vmap on a GPU, or a
+  comma list such as ``vmap,queue`` measured one after the other) over
   ``--n`` conveyor targets with ``max_release_spin`` 0.1 (default) and 1.0 (what allowing spin
   buys), and over ``--n`` points of a wider region (x 0.6-1.2, |y| <= 0.6, z 0.25), with the
   success rate, iterations, statuses and landing errors (exact model).
@@ -140,7 +141,11 @@ def main():
     ap.add_argument("--single", type=int, default=16, help="points for the single-call rows")
     ap.add_argument("--n", type=int, default=256, help="batch size of the batched rows")
     ap.add_argument("--chunk", type=int, default=None)
-    ap.add_argument("--method", default=None, help="batch method (default: loop CPU, vmap GPU)")
+    ap.add_argument("--method", default=None,
+                    help="batch methods, comma-separated: loop, vmap, queue (default: loop "
+                         "CPU, vmap GPU), each in the same process")
+    ap.add_argument("--cases", default="conveyor,spin,wide",
+                    help="batch rows: conveyor (spin <= 0.1), spin (<= 1.0), wide")
     ap.add_argument("--backends", default="clarabel,jax")
     ap.add_argument("--no-paper", action="store_true", help="skip the paper-rule rows")
     ap.add_argument("--previous", default=None,
@@ -177,12 +182,15 @@ def main():
                   f"| {r['tilt_deg']:.3f} | {r['spin']:.3f} |")
     batches = []
     conveyor = conveyor_points(args.n, 2)
-    for spin in (0.1, 1.0):
-        cfg = R.ReleaseConfig(max_release_spin=spin)
-        batches.append(batch_row(conveyor, f"conveyor, spin <= {spin}", cfg, args.method,
-                                 args.chunk))
     wide = conveyor_points(args.n, 3, x=(0.6, 1.2), y=(-0.6, 0.6), z=(0.25, 0.25))
-    batches.append(batch_row(wide, "wide region", R.ReleaseConfig(), args.method, args.chunk))
+    cases = {"conveyor": (conveyor, "conveyor, spin <= 0.1", R.ReleaseConfig()),
+             "spin": (conveyor, "conveyor, spin <= 1.0", R.ReleaseConfig(max_release_spin=1.0)),
+             "wide": (wide, "wide region", R.ReleaseConfig())}
+    for method in args.method.split(",") if args.method else (None,):
+        for case in args.cases.split(","):
+            points, label, cfg = cases[case]
+            row = batch_row(points, f"{label}, {method or 'default'}", cfg, method, args.chunk)
+            batches.append(row)
     print("\n| batch (jax) | points | compile+first (s) | run (s) | solves/s | feasible "
           "| iterations p50 | error p50 (mm) |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|")

@@ -1,16 +1,17 @@
 #!/usr/bin/env bash
 # The GPU figures owed by issues 12, 13 and 15, in four parts of under 10 minutes each (one
 # lent-device call each), every step bounded by its own timeout so one stall loses one row.
-#   bash experiments/gpu_figures.sh a|b|c|d|e|f [out_dir]   # SMALL=1: tiny sizes, a CPU check
+#   bash experiments/gpu_figures.sh a|b|c|d|e|f|g [out_dir]   # SMALL=1: tiny sizes, a CPU check
 # a: planning kernels (precision default vs highest, release states 1e5, map batches, EM vs
 #    scikit-learn); b: MJX episodes (batch MJX_BATCH, default 1000); c: tossable-workspace
 #    labelling of 1e5 points and the fit; d: kinematic episodes vmapped (EPISODES, default
 #    512), EM at 2e5 points, MuJoCo C on the GPU host's CPUs (1 and 16 threads); e and f: the
 #    scaling curves (issue 15), e the planning kernels and EM, f the episodes, into one
-#    scaling_gpu.json (SCALING_JSON: an earlier file of the same card to resume).
+#    scaling_gpu.json (SCALING_JSON: an earlier file of the same card to resume); g: release
+#    states through the queue against vmap, and the workspace re-labelled and re-fitted.
 # Logs and JSON go to out_dir.
 set -u
-part=${1:?a, b, c, d, e or f}
+part=${1:?a, b, c, d, e, f or g}
 out=${2:-${OUT:-gpu_out}}
 mkdir -p "$out"
 cd "$(dirname "$0")/.."
@@ -62,6 +63,14 @@ case "$part$small" in
     max=1000; [ "$small" = 1 ] && max=2
     step 560 python3 $E/bench_scaling.py --kernels episodes --max-episodes $max --cap 40 \
       --repeats 1 --json "$out/scaling_gpu.json" ;;
+  g0|g1)
+    # Release states through the queue against vmap (issue 15: 1e5 <= 10 s), then the
+    # tossable workspace re-labelled with decisive labels (queue solves) and re-fitted.
+    n=100000; chunk=16384; [ "$small" = 1 ] && n=48 && chunk=16
+    step 220 python3 $E/bench_release.py --n $n --single 0 --backends jax --no-paper \
+      --method vmap,queue --cases conveyor
+    step 330 python3 $E/make_workspace.py n=$n workspace.chunk_size=$chunk method=queue \
+      out_dir="$out/ws" copy_figures_to=null copy_model_to=null ;;
   b1)
     step 600 python3 $E/bench_sim.py --mjx-batch 2 --mujoco-episodes 0 --method vmap ;;
   c0)
@@ -75,5 +84,5 @@ case "$part$small" in
     step 200 python3 $E/bench_mixture.py --n 5000 --k 4 --true-k 4 --bic "" --gmr-batch 0 \
       --json "$out/em.json"
     step 600 python3 $E/bench_sim.py --mjx-batch 0 --threads 1 --mujoco-episodes 1 ;;
-  *) echo "part: a, b, c, d, e or f" >&2; exit 2 ;;
+  *) echo "part: a, b, c, d, e, f or g" >&2; exit 2 ;;
 esac

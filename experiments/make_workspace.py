@@ -152,6 +152,8 @@ def run(cfg: DictConfig) -> dict:
     # certificate first, then the solver, then restarts of the undecided points only
     devices = None if cfg.get("devices") is None else int(cfg.devices)
     sharded = {} if devices is None else {"devices": devices, "method": "vmap"}
+    if cfg.get("method") is not None:  # the batch method of the solves (vmap, loop, queue)
+        sharded["method"] = str(cfg.method)
     labeller = WL.decisive_labeller(rcfg, wcfg.labels, backend=backend, box_size=obj.size,
                                     **sharded)
 

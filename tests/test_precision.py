@@ -281,7 +281,7 @@ def test_release_kernel(caller):
     x, e = _targets(_float(), n=2)
     cfg = release.ReleaseConfig(max_iterations=2)
     q0 = np.asarray(release.default_start())  # eagerly: the grasp IK runs, it is not traced
-    # The public entries trace release._guarded_kernel (jit of one solve, and vmapped as the
+    # The public entries trace release_sqp.guarded_kernel (jit of one solve, and vmapped as the
     # batched labelling runs it) with everything it calls: kinematics, map, both QP levels.
     assert_highest(lambda x, e: release.solve_release(x[0], e[0], q0=q0, backend="jax",
                                                       config=cfg), x, e, min_dots=20)

@@ -264,3 +264,28 @@ def test_witness_restarts_start_each_point_from_its_own_pool_member(shipped):
     assert out.attempts.tolist() == [3, 1, 3, 1]
     with pytest.raises(ValueError, match="witness_restarts"):
         WL.LabelConfig(witness_restarts=-1)
+
+
+def test_queue_labels_pad_to_the_batch_with_rows_the_solver_skips(shipped):
+    """With ``method="queue"`` every solve gets the whole batch's size (one compilation per
+    settings), the rows beyond the points NaN; the labels come from the first rows only."""
+    seen = []
+
+    def solve(x, eta, *, config, q0=None, method=None, **_):
+        x = np.asarray(x)
+        seen.append((len(x), int(np.isnan(x[:, 0]).sum()), method))
+        st = np.where(np.isnan(x[:, 0]), ReleaseStatus.INVALID_INPUT,
+                      np.where(x[:, 0] < 0.7, ReleaseStatus.FEASIBLE,
+                               ReleaseStatus.NOT_CONVERGED if q0 is None
+                               else ReleaseStatus.NO_FEASIBLE_VELOCITY))
+        return _Stub(feasible=st == 0, status=st.astype(np.int32),
+                     landing_error=np.where(st == 0, 0.001, np.inf),
+                     iterations=np.full(len(x), 5, np.int32))
+
+    labels = WL.LabelConfig(restarts=0, witness_restarts=1, witness_pool=64, certificate=False)
+    x = np.array([[0.6, 0, 0.3], [0.8, 0, 0.3], [0.65, 0.1, 0.2], [0.9, -0.1, 0.2]])
+    out = WL.decisive_labeller(labels=labels, solve=solve, method="queue")(x, 0.0224)
+    assert seen == [(4, 0, "queue"), (4, 2, "queue")]
+    assert out.status.tolist() == [0, int(ReleaseStatus.NO_FEASIBLE_VELOCITY), 0,
+                                   int(ReleaseStatus.NO_FEASIBLE_VELOCITY)]
+    assert out.attempts.tolist() == [1, 2, 1, 2]

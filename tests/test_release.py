@@ -15,6 +15,7 @@ import pytest
 import scipy_reference as ref
 
 from jaxtoss.planning import release as R
+from jaxtoss.planning import release_qp as RQ
 from jaxtoss.robot import GRASP_ROTATIONS, DualArm, closure
 
 ROBOT = DualArm.default()
@@ -358,6 +359,26 @@ def test_loop_and_vmap_batches_agree():
         R.solve_release_batch(targets, ETA, method="pmap")
 
 
+def test_queue_equals_one_solve_per_point():
+    """``method="queue"``: 2 slots refilled every 3 iterations give each point the solve it
+    gets alone (statuses, iterations within the float32 flip of a stopping test, accuracy),
+    in the order of the points, bad rows included."""
+    targets = np.array([[0.8, -0.1, 0.25], [np.nan, 0.0, 0.25], [0.72, 0.31, 0.25],
+                        [3.0, 0.0, 0.25], [0.85, 0.1, 0.2], [0.7, 0.0, 0.1]])
+    eta = np.array([ETA, ETA, ETA, ETA, 5.0, ETA])  # row 4: eta beyond the map's range
+    a = R.solve_release_batch(targets, eta, method="loop")
+    b = R.solve_release_batch(targets, eta, method="queue", slots=2, segment=3)
+    np.testing.assert_array_equal(a.status, b.status)
+    assert int(b.status[1]) == R.ReleaseStatus.INVALID_INPUT
+    assert int(b.status[4]) == R.ReleaseStatus.ETA_OUT_OF_RANGE
+    assert np.all(np.abs(np.asarray(a.iterations) - np.asarray(b.iterations)) <= 2)
+    assert int(np.asarray(b.iterations).max()) > 3  # solves spanned several segments
+    for i in (0, 2, 5):
+        assert bool(b.feasible[i]) and check_state(_at(b, i), targets[i]) <= 0.01
+    with pytest.raises(ValueError, match="slots"):
+        R.solve_release_batch(targets, eta, method="queue", slots=0)
+
+
 def test_one_start_per_point_equals_single_solves():
     """``q0`` (n, 14): each point solved from its own start, as ``solve_release`` from it."""
     robot = R._default_robot()
@@ -401,7 +422,7 @@ def test_grasp_elimination_equals_the_equality_constrained_qp(x64, backend):
     q = jnp.asarray(closure.default_start(), jnp.float64) + 0.1 * rng.standard_normal(14)
     gk = ROBOT.grasp_kinematics(q)
     jac_rel = closure.relative_jacobian(gk.tools, WIDTH)
-    basis = R._grasp_basis(jac_rel)
+    basis = RQ._grasp_basis(jac_rel)
     dq_max = jnp.asarray(ROBOT.dq_max, jnp.float64)
     cfg = R.ReleaseConfig(qp=Q.QPSettings())  # the QPs' own (tight) tolerances, not the SQP's
     j_w = gk.jac_o[3:]
@@ -411,7 +432,7 @@ def test_grasp_elimination_equals_the_equality_constrained_qp(x64, backend):
         p1, q1 = Q.least_squares(gk.jac_o[:3], jnp.asarray(target))
         P, c = p1 + 1e-4 * jnp.eye(14), q1
         x_p = None if offset is None else 0.05 * jnp.asarray(offset)
-        x, ok = R._solve_grasped(P, c, basis, -dq_max, dq_max, cfg, backend, offset=x_p,
+        x, ok = RQ._solve_grasped(P, c, basis, -dq_max, dq_max, cfg, backend, offset=x_p,
                                  rows=j_w, rows_bound=spin)
         b_eq = jnp.zeros(6) if x_p is None else jac_rel @ x_p
         ref_sol = Q.solve(Q.make_qp(P, c, A_eq=jac_rel, b_eq=b_eq, lower=-dq_max, upper=dq_max,
@@ -452,8 +473,8 @@ def test_release_speed_is_the_minimum_where_the_limits_allow_it():
         assert bool(out.feasible[i])
         least = shooting.min_speed_release(target - np.asarray(out.position[i]), ETA)
         gk = dual_grasp_kinematics(ROBOT, jnp.asarray(out.q[i]))
-        basis = R._grasp_basis(closure.relative_jacobian(gk.tools, WIDTH))
-        dq, v, ok = R._top_level(gk, basis, jnp.asarray(least.velocity, jnp.float32), CFG,
+        basis = RQ._grasp_basis(closure.relative_jacobian(gk.tools, WIDTH))
+        dq, v, ok = RQ._top_level(gk, basis, jnp.asarray(least.velocity, jnp.float32), CFG,
                                  dq_max, "jax")
         free = (bool(ok) and float(jnp.linalg.norm(v - least.velocity)) < 5e-3
                 and float(jnp.max(jnp.abs(dq) / dq_max)) < 0.999)

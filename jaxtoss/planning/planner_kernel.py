@@ -38,7 +38,7 @@ import jax.numpy as jnp
 
 from jaxtoss._precision import highest_precision
 from jaxtoss.flight import projectile
-from jaxtoss.planning import release
+from jaxtoss.planning import release_sqp
 from jaxtoss.planning.interception import (
     Intercept,
     InterceptConfig,
@@ -319,8 +319,8 @@ def plan_kernel(robot: DualArm, tmap, workspace, target_position, target_velocit
     def evaluate(icpt: Intercept):
         """Release, flight, robot motion and state-to-go of one candidate."""
         landing = icpt.position + offset
-        rel = release._guarded_kernel(robot, tmap, landing, eta, q0, r_des, width, rc,
-                                      cfg.backend)
+        rel = release_sqp.guarded_kernel(robot, tmap, landing, eta, q0, r_des, width, rc,
+                                         cfg.backend)
         land = projectile.landing(rel.position, rel.velocity, eta, landing[2], early_exit=True)
         flight = jnp.where(land.reached, land.time, inf)
         motion = ds_motion_kernel(pick, rel.position, mc.gain, mc.max_speed, mc.tol,

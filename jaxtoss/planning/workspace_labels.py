@@ -176,6 +176,7 @@ def decisive_labeller(config: ReleaseConfig = ReleaseConfig(),
     starts, pool = [], []
     method = kwargs.get("method")
     pad = method == "vmap" or (method is None and jax.default_backend() != "cpu")
+    fill = method == "queue"  # pad to the batch's size with NaN rows (done at once)
 
     def start(k):
         while len(starts) <= k:
@@ -204,18 +205,23 @@ def decisive_labeller(config: ReleaseConfig = ReleaseConfig(),
         attempts = np.zeros(n, np.int32)
 
         def run(idx, q0, cfg):
+            k = len(idx)
+            m = k
             if pad:  # a vmapped solve compiles per batch size: pad to a power of two
-                m = min(n, 1 << max(int(len(idx)) - 1, 0).bit_length())
-                extra = m - len(idx)
-                idx = np.concatenate([idx, np.repeat(idx[:1], extra)])
-                if q0 is not None and np.ndim(q0) == 2:
-                    q0 = np.concatenate([q0, np.repeat(q0[:1], extra, 0)])
-            res = solve(x[idx], eta, config=cfg, backend=backend, box_size=box_size,
+                m = min(n, 1 << max(k - 1, 0).bit_length())
+            elif fill:  # one compilation per settings: the queue skips invalid rows at once
+                m = n
+            pts = np.concatenate([x[idx], np.full((m - k, 3), np.nan if fill else 0.0)])
+            if pad:
+                pts[k:] = x[idx[0]]
+            if q0 is not None and np.ndim(q0) == 2:
+                q0 = np.concatenate([q0, np.repeat(q0[:1], m - k, 0)])
+            res = solve(pts, eta, config=cfg, backend=backend, box_size=box_size,
                         robot=robot, q0=q0, **kwargs)
-            feasible[idx] = np.asarray(res.feasible)
-            status[idx] = np.asarray(res.status)
-            err[idx] = np.asarray(res.landing_error)
-            its[idx] += np.asarray(res.iterations).astype(np.int32)
+            feasible[idx] = np.asarray(res.feasible)[:k]
+            status[idx] = np.asarray(res.status)[:k]
+            err[idx] = np.asarray(res.landing_error)[:k]
+            its[idx] += np.asarray(res.iterations)[:k].astype(np.int32)
             attempts[idx] += 1
 
         todo = np.nonzero(~cert)[0]
