@@ -66,11 +66,11 @@ case "$part$small" in
   g0|g1)
     # Release states through the queue against vmap (issue 15: 1e5 <= 10 s), then the
     # tossable workspace re-labelled with decisive labels (queue solves) and re-fitted.
-    n=100000; chunk=16384; [ "$small" = 1 ] && n=48 && chunk=16
-    step 220 python3 $E/bench_release.py --n $n --single 0 --backends jax --no-paper \
-      --method vmap,queue --cases conveyor
-    step 330 python3 $E/make_workspace.py n=$n workspace.chunk_size=$chunk method=queue \
-      out_dir="$out/ws" copy_figures_to=null copy_model_to=null ;;
+    n=100000; chunk=25000; [ "$small" = 1 ] && n=48 && chunk=16
+    step 370 python3 $E/make_workspace.py n=$n workspace.chunk_size=$chunk method=queue \
+      out_dir="$out/ws" copy_figures_to=null copy_model_to=null
+    step 190 python3 $E/bench_release.py --n $n --single 0 --backends jax --no-paper \
+      --method queue,vmap --cases conveyor ;;
   b1)
     step 600 python3 $E/bench_sim.py --mjx-batch 2 --mujoco-episodes 0 --method vmap ;;
   c0)
