@@ -57,7 +57,7 @@ from jaxtoss import config as jaxtoss_config
 SOLVER_SOURCES = ("jaxtoss/_checks.py", "jaxtoss/_precision.py", "jaxtoss/status.py",
                   "jaxtoss/resources.py", "jaxtoss/flight/*.py", "jaxtoss/learning/*.py",
                   "jaxtoss/planning/qp*.py",
-                  "jaxtoss/planning/release*.py", "jaxtoss/planning/reach_bound.py",
+                  "jaxtoss/planning/release*.py", "jaxtoss/planning/reach_*.py",
                   "jaxtoss/planning/workspace_labels.py", "jaxtoss/robot/*.py",
                   "assets/throwing_map.npz", "assets/reach_bound.npz", "assets/*.urdf",
                   "assets/*.xml")
@@ -99,6 +99,7 @@ def build_reach_bound(cfg: DictConfig, root: pathlib.Path) -> pathlib.Path:
     """``mode=reach_bound``: the reach tables of ``reach_spins`` (``workspace.labels.reach``
     settings, keys ``jax.random.key(reach_seed + i)``) to ``reach_out``."""
     from jaxtoss.planning import reach_bound as RB
+    from jaxtoss.planning import reach_support as RS
     from jaxtoss.planning import workspace as W
     from jaxtoss.robot import DualArm
 
@@ -107,9 +108,9 @@ def build_reach_bound(cfg: DictConfig, root: pathlib.Path) -> pathlib.Path:
     for i, spin in enumerate(cfg.reach_spins):
         rcfg = dataclasses.replace(wcfg.labels.reach, max_release_spin=float(spin))
         t0 = time.perf_counter()
-        table = RB.build(key=jax.random.key(int(cfg.reach_seed) + i), config=rcfg,
+        table = RS.build(key=jax.random.key(int(cfg.reach_seed) + i), config=rcfg,
                          progress=lambda line: print(line, flush=True))
-        ratio, inside = RB.coverage(table, DualArm.default(),
+        ratio, inside = RS.coverage(table, DualArm.default(),
                                     jax.random.key(int(cfg.reach_seed) + 100 + i),
                                     int(cfg.reach_check), rcfg)
         print(f"spin {spin}: {len(table.cells)} cells in {time.perf_counter() - t0:.0f} s; "

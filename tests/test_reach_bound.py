@@ -1,4 +1,5 @@
-"""The reach certificate (jaxtoss.planning.reach_bound) and decisive labels (workspace_labels).
+"""The reach certificate (jaxtoss.planning.reach_bound, reach_support) and decisive labels
+(workspace_labels).
 
 References: scipy's HiGHS LP for the speed bound, the RK4 flight of jaxtoss.flight.projectile
 for the drag-free reach, the release solver itself for the certificate.
@@ -14,6 +15,7 @@ import scipy.optimize as so
 
 from jaxtoss.flight import projectile
 from jaxtoss.planning import reach_bound as RB
+from jaxtoss.planning import reach_support as RS
 from jaxtoss.planning import release
 from jaxtoss.planning import workspace_labels as WL
 from jaxtoss.planning.release_config import ReleaseStatus
@@ -30,7 +32,7 @@ def robot():
 @pytest.fixture(scope="module")
 def configs(robot):
     cfg = RB.ReachBoundConfig(n_configurations=24)
-    q, p = RB.sample_configurations(robot, jax.random.key(3), 24, cfg)
+    q, p = RS.sample_configurations(robot, jax.random.key(3), 24, cfg)
     assert len(q) >= 4
     return q[:4]
 
@@ -52,7 +54,7 @@ def test_support_bounds_the_lp(robot, configs):
     6 % of the LP with the outer box (which contains the ball)."""
     dirs = RB.directions().reshape(-1, 3)[::23]
     for q in configs:
-        h = np.asarray(RB.velocity_support(robot, jnp.asarray(q), jnp.asarray(dirs),
+        h = np.asarray(RS.velocity_support(robot, jnp.asarray(q), jnp.asarray(dirs),
                                            max_release_spin=SPIN, grasp_tol=GRASP_TOL))
         for d, b in zip(dirs, h, strict=True):
             inner = _lp(robot, q, d, SPIN / math.sqrt(3))

@@ -12,7 +12,7 @@ the target. ``decisive_labeller`` labels in three stages:
 3. **witness restarts**, for the undecided points only: the solver again, each point from
    its own start, with the longer budget ``restart_iterations``. The starts come from a pool
    of ``witness_pool`` configurations that hold the box level (drawn as the reach bound draws
-   its configurations, ``reach_bound.sample_configurations``); attempt ``k`` of a point
+   its configurations, ``reach_support.sample_configurations``); attempt ``k`` of a point
    starts from the pool member with the ``k``-th lowest drag-free minimum launch speed to it,
    ``v^2 = g (dz + sqrt(dz^2 + r^2))`` from the held box (the configurations the certificate
    has to allow: the box held high or far forward, where the default start's local solver
@@ -39,7 +39,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from jaxtoss.planning import reach_bound
+from jaxtoss.planning import reach_bound, reach_support
 from jaxtoss.planning.release_config import ReleaseConfig, ReleaseStatus
 from jaxtoss.robot.closure import PAPER_BOX_SIZE
 
@@ -132,8 +132,8 @@ def witness_pool(robot, labels: LabelConfig, box_width: float):
     """The pool of the witness restarts: ``(q (m, 14), box centre (m, 3))``, level grasps."""
     cfg = dataclasses.replace(labels.reach, n_configurations=int(labels.witness_pool),
                               orientation_tol=0.0, box_width=float(box_width))
-    return reach_bound.sample_configurations(robot, jax.random.key(int(labels.witness_seed)),
-                                             int(labels.witness_pool), cfg)
+    return reach_support.sample_configurations(
+        robot, jax.random.key(int(labels.witness_seed)), int(labels.witness_pool), cfg)
 
 
 def witness_order(targets, positions, k: int) -> np.ndarray:
@@ -174,8 +174,8 @@ def decisive_labeller(config: ReleaseConfig = ReleaseConfig(),
     longer = dataclasses.replace(config, max_iterations=max(int(labels.restart_iterations),
                                                             config.max_iterations))
     starts, pool = [], []
-    method = kwargs.get("method")
-    pad = method == "vmap" or (method is None and jax.default_backend() != "cpu")
+    method = kwargs.get("method") or release.default_method(kwargs.get("devices"))
+    pad = method == "vmap"
     fill = method == "queue"  # pad to the batch's size with NaN rows (done at once)
 
     def start(k):
