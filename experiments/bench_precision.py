@@ -47,7 +47,7 @@ from _common import device_name, timed
 from jax import lax
 
 from jaxtoss._precision import dot_precisions, precision_override
-from jaxtoss.flight import shooting
+from jaxtoss.flight import sector, shooting
 from jaxtoss.learning import mixture
 from jaxtoss.learning.throwing_map import ThrowingMap
 from jaxtoss.planning import release, workspace
@@ -186,7 +186,7 @@ def case_release(args, q0):
 def case_map(args, _q0):
     tm = ThrowingMap.default().astype(jnp.float32)
     rng = np.random.default_rng(1)
-    x = shooting.sample_sector(jax.random.key(1), args.n_map, tm.reach_range, tm.cone_half_angle)
+    x = sector.sample_sector(jax.random.key(1), args.n_map, tm.reach_range, tm.cone_half_angle)
     e = rng.uniform(*tm.eta_range, args.n_map)
     x, e = jnp.asarray(x, jnp.float32), jnp.asarray(e, jnp.float32)
     fn = jax.jit(lambda x, e: tm.predict_and_jacobian(x, e))
@@ -241,7 +241,7 @@ def case_workspace(args, _q0):
 
 def case_shooting(args, _q0):
     rng = np.random.default_rng(4)
-    x = shooting.sample_sector(jax.random.key(4), args.n_shoot, SHOOT_REACH, SHOOT_HALF_ANGLE)
+    x = sector.sample_sector(jax.random.key(4), args.n_shoot, SHOOT_REACH, SHOOT_HALF_ANGLE)
     e = rng.uniform(0.0, SHOOT_ETA_MAX, args.n_shoot)
     x, e = jnp.asarray(x, jnp.float32), jnp.asarray(e, jnp.float32)
 

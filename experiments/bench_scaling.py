@@ -65,7 +65,7 @@ def _shooting(n, rng):
 
 
 def _map(n, rng):
-    from jaxtoss.flight.shooting import sample_sector
+    from jaxtoss.flight.sector import sample_sector
     from jaxtoss.learning.throwing_map import ThrowingMap
 
     tm = ThrowingMap.default().astype(jnp.float32)

@@ -209,11 +209,11 @@ def run(cfg: DictConfig) -> dict:
 def offgrid_metrics(tm, n, seed, dtype=np.float32):
     """Metrics on fresh domain points with eta drawn uniformly in ``eta_range`` (not only the
     dataset's grid values), solved here with ``shooting.min_speed_release``."""
-    from jaxtoss.flight import shooting
+    from jaxtoss.flight import sector, shooting
     from jaxtoss.learning import throwing_map as tmap
 
-    x = np.asarray(shooting.sample_sector(jax.random.key(seed), n, tm.reach_range,
-                                          tm.cone_half_angle, dtype=dtype))
+    x = np.asarray(sector.sample_sector(jax.random.key(seed), n, tm.reach_range,
+                                        tm.cone_half_angle, dtype=dtype))
     eta = np.random.default_rng(seed).uniform(*tm.eta_range, n).astype(dtype)
     sol = shooting.min_speed_release(x, eta)
     ok = np.asarray(sol.converged)

@@ -8,6 +8,7 @@ import pytest
 import scipy_reference as ref
 
 from jaxtoss.flight import projectile as P
+from jaxtoss.flight import sector as SEC
 from jaxtoss.flight import shooting as S
 
 
@@ -154,7 +155,7 @@ def test_golden_section_max_finds_the_maximum(x64):
 def test_sample_sector_covers_the_sector_from_a_key():
     lo, hi, half = 0.05, 2.5, 5 * np.pi / 12
     n = 20000
-    x = np.asarray(S.sample_sector(jax.random.key(0), n, (lo, hi), half), float)
+    x = np.asarray(SEC.sample_sector(jax.random.key(0), n, (lo, hi), half), float)
     rho = np.linalg.norm(x, axis=-1)
     cos_a = x[:, 0] / rho
     assert x.shape == (n, 3) and rho.min() >= lo * (1 - 1e-6) and rho.max() <= hi * (1 + 1e-6)
@@ -164,18 +165,18 @@ def test_sample_sector_covers_the_sector_from_a_key():
     assert abs(cos_a.mean() - 0.5 * (1 + np.cos(half))) < 0.01
     assert abs(x[:, 1].mean()) < 0.02 and abs(x[:, 2].mean()) < 0.02
     # Uniform in volume: rho^3 uniform in [lo^3, hi^3].
-    v = np.linalg.norm(np.asarray(S.sample_sector(jax.random.key(1), n, (lo, hi), half,
+    v = np.linalg.norm(np.asarray(SEC.sample_sector(jax.random.key(1), n, (lo, hi), half,
                                                   radial="volume"), float), axis=-1) ** 3
     assert abs(v.mean() - 0.5 * (lo**3 + hi**3)) < 4 * (hi**3 - lo**3) / np.sqrt(12 * n)
     # The key decides: same key, same points; another key, other points.
-    again = np.asarray(S.sample_sector(jax.random.key(0), n, (lo, hi), half), float)
+    again = np.asarray(SEC.sample_sector(jax.random.key(0), n, (lo, hi), half), float)
     np.testing.assert_array_equal(again, x)
-    assert not np.allclose(np.asarray(S.sample_sector(jax.random.key(2), 4, (lo, hi), half)),
+    assert not np.allclose(np.asarray(SEC.sample_sector(jax.random.key(2), 4, (lo, hi), half)),
                            x[:4])
     with pytest.raises(ValueError, match="radial"):
-        S.sample_sector(jax.random.key(0), 4, (lo, hi), half, radial="cube")
+        SEC.sample_sector(jax.random.key(0), 4, (lo, hi), half, radial="cube")
     with pytest.raises(ValueError, match="reach"):
-        S.sample_sector(jax.random.key(0), 4, (hi, lo), half)
+        SEC.sample_sector(jax.random.key(0), 4, (hi, lo), half)
 
 
 # ---- the shooting dataset (jaxtoss.flight.dataset) ------------------------------------------

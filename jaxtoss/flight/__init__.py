@@ -19,6 +19,7 @@ from jaxtoss.flight.projectile import (
     landing,
     trajectory,
 )
+from jaxtoss.flight.sector import sample_sector
 from jaxtoss.flight.shooting import (
     ShootingConfig,
     ShootingResult,
@@ -26,7 +27,6 @@ from jaxtoss.flight.shooting import (
     ballistic_min_speed,
     golden_section_max,
     min_speed_release,
-    sample_sector,
     two_stage_release,
 )
 

@@ -53,12 +53,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from jaxtoss.flight.shooting import (
-    RADIAL_SAMPLINGS,
-    ShootingConfig,
-    min_speed_release,
-    sample_sector,
-)
+from jaxtoss.flight.sector import RADIAL_SAMPLINGS, sample_sector
+from jaxtoss.flight.shooting import ShootingConfig, min_speed_release
 from jaxtoss.resources import read_npz, write_npz
 
 __all__ = [
@@ -115,7 +111,7 @@ class Domain:
       cone_half_angle: landing directions lie within this angle of +x (rad).
       eta_range: ``(low, high)`` drag parameter (1/m); the dataset's eta values are evenly
         spaced over it (``etas``).
-      radial: one of ``jaxtoss.flight.shooting.RADIAL_SAMPLINGS``: ``"uniform"`` in reach
+      radial: one of ``jaxtoss.flight.sector.RADIAL_SAMPLINGS``: ``"uniform"`` in reach
         (even coverage of short tosses) or ``"volume"``.
 
     Raises:
@@ -142,7 +138,7 @@ class Domain:
             raise ValueError(f"radial: expected one of {RADIAL_SAMPLINGS}, got {self.radial!r}")
 
     def sample(self, key, n: int, dtype=None):
-        """(n, 3) landing points drawn from a JAX PRNG key (``shooting.sample_sector``)."""
+        """(n, 3) landing points drawn from a JAX PRNG key (``sector.sample_sector``)."""
         return sample_sector(key, n, self.reach, self.cone_half_angle, radial=self.radial,
                              dtype=dtype)
 

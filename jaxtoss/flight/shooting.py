@@ -43,8 +43,8 @@ Failed items (``converged`` False): no release within the limits reaches the poi
 (never NaN; ``docs/conventions.md``).
 
 ``golden_section_max`` (the one golden-section search of jaxtoss, for every stage
-that maximises a scalar on an interval) and ``sample_sector`` (landing points of the paper's domain,
-drawn from a JAX PRNG key) complete the module.
+that maximises a scalar on an interval) completes the module; the landing points of the
+paper's domain are drawn by ``jaxtoss.flight.sector.sample_sector``.
 
 References:
   M. Bombile, A. Billard, Sec. 4.1.2, Eq. 12-13, Fig. 4-5.
@@ -71,7 +71,6 @@ __all__ = [
     "DEFAULT_LANDING_TOL",
     "DEFAULT_MAX_SPEED",
     "GOLDEN_RATIO",
-    "RADIAL_SAMPLINGS",
     "ShootingConfig",
     "ShootingResult",
     "TwoStageConfig",
@@ -80,7 +79,6 @@ __all__ = [
     "min_speed_release",
     "planar_coordinates",
     "release_velocity",
-    "sample_sector",
     "two_stage_release",
 ]
 
@@ -92,9 +90,6 @@ DEFAULT_LANDING_TOL = 1e-4
 
 GOLDEN_RATIO = (math.sqrt(5.0) - 1.0) / 2.0
 """The inverse golden ratio (~0.618) by which a golden-section bracket shrinks per step."""
-
-RADIAL_SAMPLINGS = ("uniform", "volume")
-"""``sample_sector``'s distributions of the reach: uniform in reach, or in the volume."""
 
 _HALF_PI = 0.5 * math.pi
 _MIN_RADIUS = 1e-6
@@ -576,52 +571,3 @@ def _two_stage_kernel(x, eta, *, config: TwoStageConfig) -> ShootingResult:
     v = jax.lax.fori_loop(0, cfg.speed_iterations, speed_step, v0)
     ok, t, err = _verify(r, z, v, theta, eta, valid, True, cfg)
     return _result(v, theta, phi, t, ok, err)
-
-
-def sample_sector(key, n: int, reach, half_angle, *, radial: str = "uniform", dtype=None):
-    """Relative landing points in a spherical sector about +x (the domain of Sec. 4.1.2).
-
-    Not batched (one draw of ``n`` points).
-
-    Args:
-      key: a JAX PRNG key (``jax.random.key``).
-      n: number of points.
-      reach: ``(low, high)`` distance from the release point (m), ``0 <= low <= high``.
-      half_angle: cone half-angle about +x (rad) in ``[0, pi]``; directions are uniform on the
-        spherical cap.
-      radial: one of ``RADIAL_SAMPLINGS``: ``"uniform"`` in reach (even coverage of short
-        tosses) or ``"volume"`` (uniform in the sector's volume).
-      dtype: floating dtype of the result; None: float32 (float64 under ``jax_enable_x64``).
-
-    Returns:
-      (n, 3) ``jax.Array``.
-
-    Raises:
-      ValueError: unknown ``radial``, a negative ``n``, or a bad ``reach`` or ``half_angle``.
-    """
-    if radial not in RADIAL_SAMPLINGS:
-        raise ValueError(f"radial: expected one of {RADIAL_SAMPLINGS}, got {radial!r}")
-    _require("n", isinstance(n, int | np.integer) and not isinstance(n, bool) and n >= 0,
-             "an int >= 0", n)
-    lo, hi = (float(a) for a in reach)
-    _require("reach", math.isfinite(hi) and 0.0 <= lo <= hi, "(low, high) with 0 <= low <= high",
-             reach)
-    _require("half_angle", 0.0 <= float(half_angle) <= math.pi, "an angle in [0, pi]",
-             half_angle)
-    dtype = jnp.dtype(jnp.result_type(float) if dtype is None else dtype)
-    return _sample_sector(key, lo, hi, math.cos(float(half_angle)), n=int(n), radial=radial,
-                          dtype=dtype)
-
-
-@functools.partial(jax.jit, static_argnames=("n", "radial", "dtype"))
-def _sample_sector(key, lo, hi, cos_half, *, n, radial, dtype):
-    k_r, k_a, k_b = jax.random.split(key, 3)
-    u = jax.random.uniform(k_r, (n,), dtype)
-    if radial == "volume":
-        rho = jnp.cbrt(lo**3 + u * (hi**3 - lo**3))
-    else:
-        rho = lo + u * (hi - lo)
-    a = jnp.arccos(jax.random.uniform(k_a, (n,), dtype, minval=cos_half, maxval=1.0))
-    b = jax.random.uniform(k_b, (n,), dtype, minval=0.0, maxval=2.0 * math.pi)
-    d = jnp.stack([jnp.cos(a), jnp.sin(a) * jnp.cos(b), jnp.sin(a) * jnp.sin(b)], axis=-1)
-    return rho[:, None] * d

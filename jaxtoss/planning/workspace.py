@@ -65,7 +65,7 @@ import numpy as np
 
 from jaxtoss._checks import check_array, check_eta, check_key, check_range
 from jaxtoss.flight.objects import TossObject
-from jaxtoss.flight.shooting import sample_sector
+from jaxtoss.flight.sector import sample_sector
 from jaxtoss.learning import mixture
 from jaxtoss.planning.workspace_labels import LabelConfig
 from jaxtoss.planning.workspace_model import ETA_MATCH_TOL, TossableWorkspace
@@ -235,7 +235,7 @@ def sample_points(n: int, *, key, reach=REACH, half_angle: float = HALF_ANGLE, c
 
     Points are drawn in blocks of ``BLOCK``; block ``b`` uses the key
     ``jax.random.fold_in(key, b)`` (its rejection rounds ``fold_in`` once more) and
-    ``shooting.sample_sector(radial="volume")`` in float32, rejecting points outside
+    ``sector.sample_sector(radial="volume")`` in float32, rejecting points outside
     ``z_range``. The first ``n`` points are therefore the same for every larger ``n``, and the
     same with and without x64.
 
