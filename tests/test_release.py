@@ -377,6 +377,8 @@ def test_queue_equals_one_solve_per_point():
         assert bool(b.feasible[i]) and check_state(_at(b, i), targets[i]) <= 0.01
     with pytest.raises(ValueError, match="slots"):
         R.solve_release_batch(targets, eta, method="queue", slots=0)
+    with pytest.raises(ValueError, match="devices"):
+        R.solve_release_batch(targets, eta, method="queue", devices=1)
     assert R.default_method() == "loop"  # on a CPU; "queue" on a GPU, "vmap" when sharded
 
 

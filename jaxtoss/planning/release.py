@@ -195,7 +195,7 @@ def solve_release_batch(landing_positions, eta, *, robot: DualArm | None = None,
         the mean iteration count, not the maximum: 3.5x ``"vmap"`` on an H200 at 1e5; one
         compilation per chunk shape). None: ``default_method(devices)``.
       slots, segment: of ``"queue"``; None: ``release_queue.SLOTS`` and ``SEGMENT``.
-      devices: with ``"vmap"``, split each chunk over these devices
+      devices: with ``"vmap"`` (else a ``ValueError``), split each chunk over these devices
         (``jaxtoss.parallel.device_list``: an int is the first that many local devices); the
         states equal the one-device ones (``tests/test_parallel.py``).
       Others: as in ``solve_release``; the jax backend is the one that batches on a GPU.
@@ -211,6 +211,9 @@ def solve_release_batch(landing_positions, eta, *, robot: DualArm | None = None,
     method = default_method(devices) if method is None else method
     if method not in ("vmap", "loop", "queue"):
         raise ValueError(f"method: expected 'vmap', 'loop' or 'queue', got {method!r}")
+    if devices is not None and method != "vmap":
+        raise ValueError(f"devices: a batch is split over devices only with method='vmap', "
+                         f"got method={method!r}")
     slots = release_queue.SLOTS if slots is None else slots
     segment = release_queue.SEGMENT if segment is None else segment
     for name, v in (("slots", slots), ("segment", segment)):
