@@ -291,3 +291,19 @@ def test_queue_labels_pad_to_the_batch_with_rows_the_solver_skips(shipped):
     assert out.status.tolist() == [0, int(ReleaseStatus.NO_FEASIBLE_VELOCITY), 0,
                                    int(ReleaseStatus.NO_FEASIBLE_VELOCITY)]
     assert out.attempts.tolist() == [1, 2, 1, 2]
+
+
+def test_witness_restarts_decide_band_points_the_default_start_leaves_open():
+    """The real solver on sector points between the solver's farthest feasible release and
+    the certificate's bound (radius 1.0-1.6 m): from the default start it stops undecided
+    (NOT_CONVERGED), from the witness starts it decides them (docs/workspace.md: 14.3 % ->
+    1.15 % undecided on 2,000 sector points)."""
+    x = np.array([[0.968, 0.242, 0.876], [1.34, -0.018, -0.318], [1.591, -0.136, -0.616]])
+    base = WL.LabelConfig(restarts=0, witness_restarts=0)
+    before = WL.decisive_labeller(labels=base)(x, 0.0224)
+    after = WL.decisive_labeller(labels=WL.LabelConfig(restarts=0, witness_restarts=4))(
+        x, 0.0224)
+    assert not before.certified.any() and not after.certified.any()
+    assert WL.undecided(before.status).sum() >= 2
+    assert not WL.undecided(after.status).any()
+    assert (after.attempts >= 2).sum() >= 2  # decided by a witness solve, not the first one
