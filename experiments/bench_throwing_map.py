@@ -79,7 +79,7 @@ def main():
     args = _parse()
     use_x64(args.x64)
     from jaxtoss.learning.throwing_map import ThrowingMap
-    from jaxtoss.learning.throwing_map_model import (
+    from jaxtoss.learning.throwing_map_queries import (
         _predict_jac_products,
         _predict_jac_single,
         _use_products,

@@ -13,7 +13,7 @@ from jaxtoss._precision import dot_precisions
 from jaxtoss.flight import projectile, shooting
 from jaxtoss.learning import mixture
 from jaxtoss.learning import throwing_map as T
-from jaxtoss.learning import throwing_map_model as TM
+from jaxtoss.learning import throwing_map_queries as TM
 from jaxtoss.resources import asset_path
 
 CONE = 5 * math.pi / 12

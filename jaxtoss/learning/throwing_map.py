@@ -41,8 +41,8 @@ from jaxtoss.learning.throwing_features import PARAMETERISATIONS, features, targ
 from jaxtoss.learning.throwing_features import _decode_one as _decode_one
 from jaxtoss.learning.throwing_features import _features_one as _features_one
 from jaxtoss.learning.throwing_map_model import DOMAIN_TOL, ThrowingMap
-from jaxtoss.learning.throwing_map_model import _gmr_value_jac as _gmr_value_jac
-from jaxtoss.learning.throwing_map_model import _predict_one as _predict_one
+from jaxtoss.learning.throwing_map_queries import _gmr_value_jac as _gmr_value_jac
+from jaxtoss.learning.throwing_map_queries import _predict_one as _predict_one
 from jaxtoss.learning.throwing_map_training import (
     DEFAULT_N_COMPONENTS,
     DEFAULT_PARAMETERISATION,

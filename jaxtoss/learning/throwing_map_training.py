@@ -33,7 +33,8 @@ from jaxtoss.learning.throwing_features import (
     features,
     targets,
 )
-from jaxtoss.learning.throwing_map_model import ThrowingMap, _predict
+from jaxtoss.learning.throwing_map_model import ThrowingMap
+from jaxtoss.learning.throwing_map_queries import _predict
 
 __all__ = [
     "DEFAULT_N_COMPONENTS",
