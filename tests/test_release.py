@@ -379,7 +379,7 @@ def test_queue_equals_one_solve_per_point():
         R.solve_release_batch(targets, eta, method="queue", slots=0)
     with pytest.raises(ValueError, match="devices"):
         R.solve_release_batch(targets, eta, method="queue", devices=1)
-    assert R.default_method() == "loop"  # on a CPU; "queue" on a GPU, "vmap" when sharded
+    assert R.default_method() == "loop" and R.default_method(2) == "vmap"  # CPU; GPU: queue
 
 
 def test_one_start_per_point_equals_single_solves():

@@ -126,11 +126,11 @@ def _inputs(robot, tmap, q0, release_orientation, box_size, dtype):
 
 
 def default_method(devices=None) -> str:
-    """``solve_release_batch``'s method when none is given: ``"loop"`` on a CPU; on other
-    devices ``"queue"``, or ``"vmap"`` when the batch is split over ``devices``."""
-    if jax.default_backend() == "cpu":
-        return "loop"
-    return "queue" if devices is None else "vmap"
+    """``solve_release_batch``'s method when none is given: ``"vmap"`` when the batch is split
+    over ``devices``, else ``"loop"`` on a CPU and ``"queue"`` on other devices."""
+    if devices is not None:
+        return "vmap"
+    return "loop" if jax.default_backend() == "cpu" else "queue"
 
 
 def solve_release(landing_position, eta, *, robot: DualArm | None = None, q0=None,

@@ -3,7 +3,7 @@
 A label of ``jaxtoss.planning.workspace.label`` should say tossable or not, with a reason.
 The release-state solver alone (Algorithm 1) leaves points undecided: ``NOT_CONVERGED`` (the
 budget ran out while still improving) and ``QP_FAILED`` (a QP broke down) say nothing about
-the target. ``decisive_labeller`` labels in three stages:
+the target. ``decisive_labeller`` labels in four stages:
 
 1. **certificate** (``jaxtoss.planning.reach_bound.certify``): a target that no feasible
    release can reach (the joint-velocity limits bound the box speed, drag only shortens the
