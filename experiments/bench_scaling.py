@@ -15,8 +15,10 @@ the library sets it):
 * ``episodes``: kinematic closed-loop episodes (``sim.simulate``, the default scenario), in
   episodes per second.
 
-The release and episode batches use each front's default ``method`` for the device (``vmap``
-on a GPU; a loop / ``lax.map`` on a CPU, where each member stops when done).
+The release and episode batches use each front's default ``method`` for the device (on a
+GPU ``queue`` for the release, ``vmap`` for the episodes; a loop / ``lax.map`` on a CPU,
+where each member stops when done). The GPU curves of docs/scaling_gpu.json (2026-12-21)
+ran the release vmapped, before the queue became its default.
 
 For each kernel the batch grows by 10x from 1 (100 for EM) up to ``--max`` (default 1e7 on a
 GPU, 1e5 on a CPU, smaller for the slow kernels: ``--max-<kernel>``) and stops early once a
