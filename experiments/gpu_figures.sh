@@ -8,10 +8,12 @@
 #    512), EM at 2e5 points, MuJoCo C on the GPU host's CPUs (1 and 16 threads); e and f: the
 #    scaling curves (issue 15), e the planning kernels and EM, f the episodes, into one
 #    scaling_gpu.json (SCALING_JSON: an earlier file of the same card to resume); g: release
-#    states through the queue against vmap, and the workspace re-labelled and re-fitted.
+#    states through the queue against vmap, and the workspace re-labelled and re-fitted; h: the
+#    full shooting training set (2e6 minimum-speed solves) and the decisive labels of 1e5
+#    points in one chunk (each restart stage's slowest member paid once, not once a chunk).
 # Logs and JSON go to out_dir.
 set -u
-part=${1:?a, b, c, d, e, f or g}
+part=${1:?a, b, c, d, e, f, g or h}
 out=${2:-${OUT:-gpu_out}}
 mkdir -p "$out"
 cd "$(dirname "$0")/.."
@@ -71,6 +73,12 @@ case "$part$small" in
       out_dir="$out/ws" copy_figures_to=null copy_model_to=null
     step 190 python3 $E/bench_release.py --n $n --single 0 --backends jax --no-paper \
       --method queue,vmap --cases conveyor ;;
+  h0|h1)
+    n=100000; shoot="--full --scipy 2 --batch 65536 --chunk 262144"
+    [ "$small" = 1 ] && n=48 && shoot="--scipy 1 --batch 64"
+    step 150 python3 $E/bench_shooting.py $shoot
+    step 420 python3 $E/make_workspace.py n=$n workspace.chunk_size=$n method=queue \
+      out_dir="$out/ws" copy_figures_to=null copy_model_to=null ;;
   b1)
     step 600 python3 $E/bench_sim.py --mjx-batch 2 --mujoco-episodes 0 --method vmap ;;
   c0)

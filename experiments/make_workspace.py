@@ -156,6 +156,7 @@ def run(cfg: DictConfig) -> dict:
     if cfg.get("method") is not None:  # the batch method of the solves (vmap, loop, queue)
         sharded["method"] = str(cfg.method)
     labeller = WL.decisive_labeller(rcfg, wcfg.labels, backend=backend, box_size=obj.size,
+                                    progress=lambda line: print(f"  {line}", flush=True),
                                     **sharded)
 
     solver_state = git_state(root)  # before labelling: the code the solver was imported from

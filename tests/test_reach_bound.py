@@ -293,6 +293,41 @@ def test_queue_labels_pad_to_the_batch_with_rows_the_solver_skips(shipped):
     assert out.attempts.tolist() == [1, 2, 1, 2]
 
 
+@pytest.mark.parametrize("method", ["queue", "vmap"])
+def test_batched_fixed_restarts_keep_the_sequential_labels(method):
+    """With a batched method the fixed restarts of all undecided points run as one solve; the
+    labels, summed iterations and attempts equal the sequential restarts' (``loop``), with a
+    stand-in solver whose outcome depends on the point and the start."""
+    calls = []
+
+    def solve(x, eta, *, config, q0=None, method=None, **_):
+        x = np.asarray(x, np.float64)
+        calls.append(len(x))
+        q = np.zeros((len(x), 14)) if q0 is None else np.broadcast_to(q0, (len(x), 14))
+        code = np.floor(1e3 * np.abs(x[:, 0] + 3 * x[:, 1] + 7 * q[:, 0] + 11 * q[:, 3]))
+        code = np.where(np.isfinite(code), code, 0).astype(int)
+        st = np.where(code % 4 == 0, ReleaseStatus.FEASIBLE,
+                      np.where(code % 4 == 3, ReleaseStatus.NO_FEASIBLE_VELOCITY,
+                               ReleaseStatus.NOT_CONVERGED))
+        if q0 is None:
+            st = np.where(code % 5 < 4, ReleaseStatus.NOT_CONVERGED, st)
+        st = np.where(np.isnan(x[:, 0]), ReleaseStatus.INVALID_INPUT, st)
+        return _Stub(feasible=st == 0, status=st.astype(np.int32),
+                     landing_error=np.where(st == 0, 0.001, np.inf),
+                     iterations=(code % 17 + 1).astype(np.int32))
+
+    labels = WL.LabelConfig(restarts=4, witness_restarts=0, certificate=False)
+    x = np.random.default_rng(3).uniform([0.5, -0.4, 0.1], [0.9, 0.4, 0.5], (40, 3))
+    seq = WL.decisive_labeller(labels=labels, solve=solve, method="loop")(x, 0.0224)
+    n_seq = len(calls)
+    calls.clear()
+    batched = WL.decisive_labeller(labels=labels, solve=solve, method=method)(x, 0.0224)
+    assert n_seq == 5 and len(calls) == 2  # solver + four restarts, or solver + one batch
+    assert WL.undecided(seq.status).any() and (seq.attempts == 5).any()
+    for f in ("feasible", "status", "landing_error", "iterations", "attempts"):
+        np.testing.assert_array_equal(getattr(batched, f), getattr(seq, f), err_msg=f)
+
+
 def test_witness_restarts_decide_band_points_the_default_start_leaves_open():
     """The real solver on sector points between the solver's farthest feasible release and
     the certificate's bound (radius 1.0-1.6 m): from the default start it stops undecided

@@ -19,7 +19,8 @@ the target. ``decisive_labeller`` labels in four stages:
    never goes);
 4. **restarts** at fixed positions, for what is still undecided: the box held at
    ``LabelConfig.restart_positions``, level, through the grasp IK ``grasp_configuration``,
-   with the same longer budget.
+   with the same longer budget. With a batched method (``vmap``, ``queue``) all of them run
+   in one solve and are kept in order, so that the slowest member's budget is paid once.
 
 A point keeps the first decided result (``iterations`` adds up over the attempts). What
 stays undecided is counted by the caller (the statuses are kept).
@@ -34,6 +35,8 @@ References:
 from __future__ import annotations
 
 import dataclasses
+import time
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -150,7 +153,8 @@ def witness_order(targets, positions, k: int) -> np.ndarray:
 
 def decisive_labeller(config: ReleaseConfig = ReleaseConfig(),
                       labels: LabelConfig = LabelConfig(), *, backend: str = "jax",
-                      box_size=PAPER_BOX_SIZE, robot=None, bound=None, solve=None, **kwargs):
+                      box_size=PAPER_BOX_SIZE, robot=None, bound=None, solve=None,
+                      progress: Callable[[str], None] | None = None, **kwargs):
     """A labeller for ``workspace.label``: certificate, solver, restarts (see the module).
 
     Args:
@@ -160,6 +164,8 @@ def decisive_labeller(config: ReleaseConfig = ReleaseConfig(),
       bound: a ``reach_bound.ReachBound``; None: the shipped table for the config's spin
         bound (none when the config is more permissive than every shipped table).
       solve: a stand-in for ``solve_release_batch`` (tests); None: the solver.
+      progress: called with one line per stage of a call (points solved, decided, seconds,
+        iterations of the decided ones); None: silent.
 
     Returns:
       ``f(points (n, 3), eta) -> DecisiveLabels``.
@@ -204,13 +210,14 @@ def decisive_labeller(config: ReleaseConfig = ReleaseConfig(),
         its = np.zeros(n, np.int32)
         attempts = np.zeros(n, np.int32)
 
-        def run(idx, q0, cfg):
+        def solve_rows(idx, q0, cfg):
+            """Solves of the points ``idx`` from ``q0`` ((14,) or (len(idx), 14))."""
             k = len(idx)
             m = k
             if pad:  # a vmapped solve compiles per batch size: pad to a power of two
-                m = min(n, 1 << max(k - 1, 0).bit_length())
+                m = min(max(n, k), 1 << max(k - 1, 0).bit_length())
             elif fill:  # one compilation per settings: the queue skips invalid rows at once
-                m = n
+                m = max(n, k)
             pts = np.concatenate([x[idx], np.full((m - k, 3), np.nan if fill else 0.0)])
             if pad:
                 pts[k:] = x[idx[0]]
@@ -218,15 +225,30 @@ def decisive_labeller(config: ReleaseConfig = ReleaseConfig(),
                 q0 = np.concatenate([q0, np.repeat(q0[:1], m - k, 0)])
             res = solve(pts, eta, config=cfg, backend=backend, box_size=box_size,
                         robot=robot, q0=q0, **kwargs)
-            feasible[idx] = np.asarray(res.feasible)[:k]
-            status[idx] = np.asarray(res.status)[:k]
-            err[idx] = np.asarray(res.landing_error)[:k]
-            its[idx] += np.asarray(res.iterations)[:k].astype(np.int32)
+            return m, tuple(np.asarray(getattr(res, f))[:k] for f in
+                            ("feasible", "status", "landing_error", "iterations"))
+
+        def commit(idx, rows, stage, t0, m):
+            f, st, e, it = rows
+            feasible[idx], status[idx], err[idx] = f, st, e
+            its[idx] += it.astype(np.int32)
             attempts[idx] += 1
+            if progress is not None:
+                done = ~undecided(st)
+                q = (np.percentile(it[done], [50, 90, 100]).astype(int).tolist()
+                     if done.any() else "-")
+                progress(f"{stage}: {len(idx)} points (batch {m}), decided {int(done.sum())}, "
+                         f"{time.perf_counter() - t0:.2f} s, iterations of the decided "
+                         f"p50/p90/max {q}")
+
+        def run(idx, q0, cfg, stage):
+            t0 = time.perf_counter()
+            m, rows = solve_rows(idx, q0, cfg)
+            commit(idx, rows, stage, t0, m)
 
         todo = np.nonzero(~cert)[0]
         if todo.size:
-            run(todo, None, config)
+            run(todo, None, config, "solver")
         todo = np.nonzero(~cert & undecided(status))[0]
         if todo.size and labels.witness_restarts:
             q_pool, p_pool = witnesses()
@@ -236,14 +258,31 @@ def decisive_labeller(config: ReleaseConfig = ReleaseConfig(),
                 left = undecided(status[todo])
                 if not left.any():
                     break
-                run(todo[left], q_pool[order[left, k]], longer)
-        for k in range(int(labels.restarts)):
-            todo = np.nonzero(~cert & undecided(status))[0]
-            if not todo.size:
-                break
-            q0 = start(k)
-            if q0 is not None:
-                run(todo, q0, longer)
+                run(todo[left], q_pool[order[left, k]], longer, f"witness {k + 1}")
+        todo = np.nonzero(~cert & undecided(status))[0]
+        fixed = [(k, q) for k in range(int(labels.restarts)) if todo.size
+                 and (q := start(k)) is not None]
+        if (pad or fill) and len(fixed) > 1:
+            # Batched methods: every fixed restart of every undecided point in one solve (a
+            # batched solve costs its slowest member's iterations, paid once instead of per
+            # restart), then kept in restart order as the sequential restarts would keep them:
+            # the same labels, iterations and attempts (tests/test_reach_bound.py).
+            t0 = time.perf_counter()
+            idx = np.tile(todo, len(fixed))
+            q0 = np.repeat(np.stack([q for _, q in fixed]), len(todo), axis=0)
+            m, rows = solve_rows(idx, q0, longer)
+            for j, (k, _) in enumerate(fixed):
+                sl = slice(j * len(todo), (j + 1) * len(todo))
+                left = undecided(status[todo])
+                if left.any():
+                    commit(todo[left], tuple(r[sl][left] for r in rows),
+                           f"restart {k + 1} (of one batch of {len(idx)})", t0, m)
+        else:
+            for k, q0 in fixed:
+                todo = np.nonzero(~cert & undecided(status))[0]
+                if not todo.size:
+                    break
+                run(todo, q0, longer, f"restart {k + 1}")
         return DecisiveLabels(feasible, status, err, its, cert, attempts)
 
     return labeller
