@@ -14,7 +14,8 @@ Rows, in one process:
   (``map`` on a CPU, ``vmap`` on a GPU by default); goal >= 1,000 per minute on a CPU and
   >= 1e5 per minute on one GPU. On a CPU the batch runs on one JAX device per core
   (``jaxtoss.parallel.use_cpu_cores``; ``--cpu-devices 1``: one device, one core), and
-  ``--replan-tolerance`` sets ``KinematicConfig.replan_tolerance`` (m).
+  ``--replan-tolerance`` sets ``KinematicConfig.replan_tolerance`` (m); ``--replan-slots 0,512``
+  runs the vmapped batch once per ``KinematicConfig.replan_slots`` value.
 
     python experiments/bench_episodes.py                              # CPU
     python experiments/bench_episodes.py --episodes 20000 --methods vmap   # GPU
@@ -122,6 +123,9 @@ def main():
                     help="JAX CPU devices: 'auto' (one per core) or a count")
     ap.add_argument("--replan-tolerance", type=float, default=0.0,
                     help="KinematicConfig.replan_tolerance (m)")
+    ap.add_argument("--replan-slots", default="0",
+                    help="KinematicConfig.replan_slots under vmap (0: the whole batch); "
+                         "comma-separated: one row each")
     args = ap.parse_args()
     cores = parallel.use_cpu_cores(args.cpu_devices if args.cpu_devices == "auto"
                                    else int(args.cpu_devices))
@@ -138,22 +142,29 @@ def main():
     if not args.no_ticks:
         for name, us in tick_rows(models, cfg, args.repeats):
             print(f"| {name} | {us:.3g} us |", flush=True)
-    for method in methods if args.episodes > 0 else ():
+    slot_list = [int(v) for v in args.replan_slots.split(",")]
+    runs = [(m, k) for m in methods for k in (slot_list if m == "vmap" else [0])]
+    for method, slots in runs if args.episodes > 0 else ():
+        run_cfg = dataclasses.replace(cfg, replan_slots=slots)
+        name = method + (f", replan_slots {slots}" if slots else "")
         t0 = time.perf_counter()
         ep = sim.simulate(scenario, n_episodes=args.episodes, key=jax.random.key(0),
-                          models=models, method=method, config=cfg)
+                          models=models, method=method, config=run_cfg)
+        jax.block_until_ready(ep.status)
         first = time.perf_counter() - t0
         t0 = time.perf_counter()
         ep = sim.simulate(scenario, n_episodes=args.episodes, key=jax.random.key(1),
-                          models=models, method=method, config=cfg)
+                          models=models, method=method, config=run_cfg)
         jax.block_until_ready(ep.status)
         seconds = time.perf_counter() - t0
         ok = float(np.mean(np.asarray(ep.status) == 0))
         replans = float(np.mean(np.asarray(ep.replans)))
-        print(f"| episodes, {method}, compile + first batch of {args.episodes} | {first:.1f} s |")
-        print(f"| episodes, {method}, batch of {args.episodes} | {seconds:.2f} s = "
-              f"**{args.episodes / seconds * 60:.0f} per minute** (OK {ok:.2f}, "
-              f"{replans:.2f} re-plans an episode) |", flush=True)
+        err = float(np.mean(np.linalg.norm(np.asarray(ep.landing_error), axis=-1)[
+            np.asarray(ep.status) == 0])) if ok else float("nan")
+        print(f"| episodes, {name}, compile + first batch of {args.episodes} | {first:.1f} s |")
+        print(f"| episodes, {name}, batch of {args.episodes} | {seconds:.2f} s = "
+              f"**{args.episodes / seconds * 60:.0f} per minute** (OK {ok:.2f}, mean error "
+              f"{err * 1e3:.2f} mm, {replans:.2f} re-plans an episode) |", flush=True)
 
 
 if __name__ == "__main__":

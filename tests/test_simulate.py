@@ -189,17 +189,62 @@ def test_vmap_agrees_with_map(run, models):
     np.testing.assert_allclose(_np(v, "landing_error"), _np(run, "landing_error"), atol=5e-3)
 
 
+def _requests(usable, lost, seed=0):
+    rng = np.random.default_rng(seed)
+    b = len(usable)
+    est = E.TargetEstimate(jnp.asarray(rng.normal(size=(b, 3)), jnp.float32),
+                           jnp.asarray(rng.normal(size=(b, 3)), jnp.float32),
+                           jnp.asarray(rng.uniform(size=b), jnp.float32),
+                           jnp.broadcast_to(jnp.eye(6), (b, 6, 6)), jnp.zeros(b, jnp.int32))
+    return AG.ReplanRequest(jnp.asarray(usable), jnp.asarray(lost), est,
+                            jnp.asarray(rng.normal(size=(b, 14)), jnp.float32),
+                            jnp.asarray(rng.normal(size=(b, 14)), jnp.float32),
+                            jnp.asarray(rng.uniform(size=b), jnp.float32))
+
+
+def _stand_in_plans(r):
+    """A pytree of batch-leading arrays from a batch of requests, row by row; rows marked not
+    usable give -1 (were they scattered back, the test would see them)."""
+    u = r.usable
+    a = jnp.where(u[:, None], r.q0 * 2 + r.time[:, None] + r.lost[:, None], -1.0)
+    b = jnp.where(u, r.estimate.position.sum(-1) * r.estimate.average_speed, -1.0)
+    return a, {"b": b, "n": jnp.where(u, jnp.int32(7), -1)}
+
+
+@pytest.mark.parametrize("slots", [1, 2, 3, 6])
+def test_replan_rounds_plan_the_usable_members_only(slots):
+    """``plans_in_rounds`` (``KinematicConfig.replan_slots``): the usable members get the
+    whole batch's plans, the others keep their old ones, in any number of rounds (the last
+    one padded), jitted."""
+    usable = np.array([True, False, True, True, False, True, False])
+    lost = np.array([False, False, True, False, True, True, False])
+    req = _requests(usable, lost)
+    old = (jnp.full((7, 14), 5.0), {"b": jnp.zeros(7), "n": jnp.arange(7, dtype=jnp.int32)})
+    full = _stand_in_plans(req)
+    got = jax.jit(lambda r, o: AG.plans_in_rounds(r, o, _stand_in_plans, slots))(req, old)
+    want = jax.tree.map(lambda f, o: np.where(usable.reshape((7,) + (1,) * (f.ndim - 1)), f, o),
+                        full, old)
+    for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+        np.testing.assert_array_equal(np.asarray(g), np.asarray(w))
+    none = AG.plans_in_rounds(req._replace(usable=jnp.zeros(7, bool)), old, _stand_in_plans,
+                              slots)
+    for g, o in zip(jax.tree.leaves(none), jax.tree.leaves(old), strict=True):
+        np.testing.assert_array_equal(np.asarray(g), np.asarray(o))
+    with pytest.raises(ValueError, match="replan_slots"):
+        KinematicConfig(replan_slots=-1)
+
+
 @pytest.mark.skipif(os.environ.get("JAXTOSS_SLOW") != "1",
                     reason="vmap compiles for minutes on a CPU: JAXTOSS_SLOW=1 runs it")
 def test_vmapped_replan_rule_changes_no_episode(models, monkeypatch):
     """Under ``jax.vmap`` ``agent_replan`` runs its batching rule (``agent_replan_batch``: a
-    re-plan computed only in periods where some member re-plans); member by member the
-    episodes equal those of the plain vmapped re-plan (its cond a select: every member
-    planning at every period): the same statuses and release ticks, floats to 1e-4 (two
-    programs fuse their arithmetic differently, and the stroke's IK carries the last bits
-    into the release: measured 3.2e-5 m/s of release velocity, 1.3e-6 m of landing). A
-    pull-back during the transport makes members
-    re-plan while carrying the box (the carrying planner's branch)."""
+    re-plan computed only in periods where some member re-plans), with or without rounds of
+    ``replan_slots``; member by member the episodes equal those of the plain vmapped
+    re-plan (its cond a select: every member planning at every period): the same statuses
+    and release ticks, floats to 1e-4 (two programs fuse their arithmetic differently, and
+    the stroke's IK carries the last bits into the release: measured 3.2e-5 m/s of release
+    velocity, 1.3e-6 m of landing). A pull-back during the transport makes members re-plan
+    while carrying the box (the carrying planner's branch)."""
     from jaxtoss.sim import agent as AG
     from jaxtoss.sim import kinematic as K
 
@@ -209,18 +254,20 @@ def test_vmapped_replan_rule_changes_no_episode(models, monkeypatch):
     cfg = KinematicConfig()
     keys = jax.random.split(KEY, 4)
 
-    def batch():
+    def batch(cfg):
         return jax.jit(jax.vmap(lambda k: K.episode(scen, models, k, cfg)[0]))(keys)
 
-    ruled = batch()
+    ruled = batch(cfg)
+    rounds = batch(dataclasses.replace(cfg, replan_slots=1))  # one member a round
     monkeypatch.setattr(AG, "agent_replan", AG._agent_replan_one)
-    plain = batch()
-    for name in FIELDS:
-        a, b = _np(ruled, name), _np(plain, name)
-        if np.issubdtype(a.dtype, np.floating) and name != "release_time":
-            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4, err_msg=name)
-        else:
-            np.testing.assert_array_equal(a, b, err_msg=name)
+    plain = batch(cfg)
+    for other in (plain, rounds):
+        for name in FIELDS:
+            a, b = _np(ruled, name), _np(other, name)
+            if np.issubdtype(a.dtype, np.floating) and name != "release_time":
+                np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4, err_msg=name)
+            else:
+                np.testing.assert_array_equal(a, b, err_msg=name)
     # Some member re-planned while carrying: its release came later than the unperturbed one
     # would (about 6 s), or it retreated.
     rt = _np(ruled, "release_time")

@@ -73,6 +73,7 @@ __all__ = [
     "agent_replan",
     "agent_replan_batch",
     "mocap_frame",
+    "plans_in_rounds",
     "replan_commit",
     "replan_plans",
     "replan_request",
@@ -116,6 +117,10 @@ class KinematicConfig:
         Sec. 7.3, ``jaxtoss.planning.placement.place_kernel``: the same phases, the box
         carried over the intercept and released at the tray's velocity).
       place: ``PlaceConfig`` of the place strategy.
+      replan_slots: under ``jax.vmap``, plan the members that re-plan in a period in rounds
+        of this many (gathered, planned, scattered back; as many rounds as needed), so that
+        the planner's batched loops run over the members that plan, not over the whole batch
+        (0, the default: the whole batch at once). The same plans member by member.
     """
 
     controller: C.ControllerConfig = C.ControllerConfig()
@@ -130,6 +135,7 @@ class KinematicConfig:
     replan_tolerance: float = 0.0
     strategy: str = "toss"
     place: PL.PlaceConfig = PL.PlaceConfig()
+    replan_slots: int = 0
 
     def __post_init__(self):
         if self.strategy not in STRATEGIES:
@@ -137,6 +143,8 @@ class KinematicConfig:
         for name in ("replan_period", "slow_replan_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)!r}")
+        if not int(self.replan_slots) >= 0:
+            raise ValueError(f"replan_slots: expected >= 0, got {self.replan_slots!r}")
         for name in ("replan_lookahead", "replan_tolerance"):
             if not float(getattr(self, name)) >= 0:  # also refuses nan
                 raise ValueError(f"{name}: expected >= 0, got {getattr(self, name)!r}")
@@ -408,25 +416,79 @@ def agent_replan_batch(agents: AgentState, q, t, models: Models, cfg: KinematicC
 
     The conditions are reduced over the batch first: the planner runs (vmapped, for the
     whole batch) only in periods where some member re-plans, and the carrying planner only
-    where some member carries the box with its intercept lost.
+    where some member carries the box with its intercept lost. With ``cfg.replan_slots``
+    only the members that re-plan are planned, in rounds of that many
+    (``plans_in_rounds``).
     """
     req = jax.vmap(lambda a, q, t: replan_request(a, q, t, models, cfg))(agents, q, t)
 
-    def plans(carrying):
-        return jax.vmap(lambda r: replan_plans(r, models, cfg, carrying))(req)
+    def compute_for(r: ReplanRequest):
+        def plans(carrying):
+            return jax.vmap(lambda x: replan_plans(x, models, cfg, carrying))(r)
 
-    def mixed():
-        normal, carried = plans(False), plans(True)
-        return jax.tree.map(
-            lambda a, b: jnp.where(req.lost.reshape(req.lost.shape + (1,) * (a.ndim - 1)),
-                                   b, a), normal, carried)
+        def mixed():
+            normal, carried = plans(False), plans(True)
+            return jax.tree.map(lambda a, b: jnp.where(_lead(r.lost, a), b, a), normal, carried)
 
-    def compute():
-        return jax.lax.cond(jnp.any(req.usable & req.lost), mixed, lambda: plans(False))
+        return jax.lax.cond(jnp.any(r.usable & r.lost), mixed, lambda: plans(False))
 
-    plan, mplan = jax.lax.cond(jnp.any(req.usable), compute,
-                               lambda: (agents.plan, agents.mplan))
+    old = (agents.plan, agents.mplan)
+    slots = int(cfg.replan_slots)
+    if 0 < slots < req.usable.shape[0]:
+        def compute():
+            return plans_in_rounds(req, old, compute_for, slots)
+    else:
+        def compute():
+            return compute_for(req)
+
+    plan, mplan = jax.lax.cond(jnp.any(req.usable), compute, lambda: old)
     return jax.vmap(replan_commit)(agents, req, plan, mplan)
+
+
+def _lead(mask, a):
+    """``mask`` (B,) shaped to broadcast against ``a`` (B, ...)."""
+    return mask.reshape(mask.shape + (1,) * (a.ndim - 1))
+
+
+def plans_in_rounds(req: ReplanRequest, old, compute_for, slots: int):
+    """``compute_for`` of the usable members of ``req`` only, in rounds of ``slots``.
+
+    The usable members (in index order) are gathered ``slots`` at a time, the rows of a round
+    beyond them marked not usable, planned by ``compute_for`` (a batch of ``slots`` requests
+    -> a pytree of batch-leading arrays), and scattered back into ``old``; a ``while_loop``
+    runs ``ceil(usable / slots)`` rounds. Members that do not re-plan keep ``old``.
+
+    Args:
+      req: ``ReplanRequest`` of the batch (B leading).
+      old: pytree of (B, ...) arrays, what ``compute_for`` returns for the whole batch.
+      compute_for: ``f(ReplanRequest of (slots,)) -> pytree like old, of (slots, ...)``.
+      slots: members planned per round (static, 1 <= slots).
+    """
+    usable = req.usable
+    b = usable.shape[0]
+    n_rounds = -(-b // slots)
+    # The usable members first (a stable sort keeps index order); padding indexes past the
+    # batch: gathered clamped, dropped at the scatter (no duplicate index in a round).
+    order = jnp.argsort(~usable, stable=True).astype(jnp.int32)
+    order = jnp.concatenate([order, jnp.full(n_rounds * slots - b, b, jnp.int32)])
+    count = jnp.sum(usable.astype(jnp.int32))
+
+    def body(carry):
+        i, out = carry
+        idx = jax.lax.dynamic_slice(order, (i * slots,), (slots,))
+        take = i * slots + jnp.arange(slots) < count
+        sub = jax.tree.map(lambda a: a[jnp.minimum(idx, b - 1)], req)
+        sub = sub._replace(usable=sub.usable & take, lost=sub.lost & take)
+        new = compute_for(sub)
+
+        def put(full, part):
+            cur = full[jnp.minimum(idx, b - 1)]
+            return full.at[idx].set(jnp.where(_lead(take, part), part, cur), mode="drop")
+
+        return i + 1, jax.tree.map(put, out, new)
+
+    _, out = jax.lax.while_loop(lambda c: c[0] * slots < count, body, (jnp.int32(0), old))
+    return out
 
 
 def agent_act(agent: AgentState, q, dq, t, models: Models, cfg: KinematicConfig):
