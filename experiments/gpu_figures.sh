@@ -10,10 +10,12 @@
 #    scaling_gpu.json (SCALING_JSON: an earlier file of the same card to resume); g: release
 #    states through the queue against vmap, and the workspace re-labelled and re-fitted; h: the
 #    full shooting training set (2e6 minimum-speed solves) and the decisive labels of 1e5
-#    points in one chunk (each restart stage's slowest member paid once, not once a chunk).
+#    points in one chunk (each restart stage's slowest member paid once, not once a chunk);
+#    i: kinematic episodes vmapped (EPISODES, default 4096) with the re-plans in rounds of
+#    REPLAN_SLOTS (default 512) against the whole batch, in one process.
 # Logs and JSON go to out_dir.
 set -u
-part=${1:?a, b, c, d, e, f, g or h}
+part=${1:?a, b, c, d, e, f, g, h or i}
 out=${2:-${OUT:-gpu_out}}
 mkdir -p "$out"
 cd "$(dirname "$0")/.."
@@ -79,6 +81,10 @@ case "$part$small" in
     step 150 python3 $E/bench_shooting.py $shoot
     step 420 python3 $E/make_workspace.py n=$n workspace.chunk_size=$n method=queue \
       out_dir="$out/ws" copy_figures_to=null copy_model_to=null ;;
+  i0|i1)
+    n=${EPISODES:-4096}; [ "$small" = 1 ] && n=2
+    step 560 python3 $E/bench_episodes.py --episodes $n --methods vmap --no-ticks \
+      --cpu-devices 1 --replan-slots ${REPLAN_SLOTS:-512},0 ;;
   b1)
     step 600 python3 $E/bench_sim.py --mjx-batch 2 --mujoco-episodes 0 --method vmap ;;
   c0)
