@@ -261,11 +261,17 @@ def test_vmapped_replan_rule_changes_no_episode(models, monkeypatch):
     rounds = batch(dataclasses.replace(cfg, replan_slots=1))  # one member a round
     monkeypatch.setattr(AG, "agent_replan", AG._agent_replan_one)
     plain = batch(cfg)
-    for other in (plain, rounds):
+    # Rounds plan sub-batches of another width, whose kernels round differently, and the
+    # release solve stops within its tolerance elsewhere on the family of releases that land
+    # on the intercept (measured 2026-12-22, one member a round: 1.4 mm and 6.7 mm/s of
+    # release state, 0.18 mm of landing position); the decisions (statuses, release ticks)
+    # are the same.
+    for other, tol in ((plain, None), (rounds, 2e-3)):
         for name in FIELDS:
             a, b = _np(ruled, name), _np(other, name)
             if np.issubdtype(a.dtype, np.floating) and name != "release_time":
-                np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4, err_msg=name)
+                t = 1e-4 if tol is None else (10 * tol if "release" in name else tol)
+                np.testing.assert_allclose(a, b, rtol=t, atol=t, err_msg=name)
             else:
                 np.testing.assert_array_equal(a, b, err_msg=name)
     # Some member re-planned while carrying: its release came later than the unperturbed one

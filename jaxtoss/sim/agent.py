@@ -120,7 +120,9 @@ class KinematicConfig:
       replan_slots: under ``jax.vmap``, plan the members that re-plan in a period in rounds
         of this many (gathered, planned, scattered back; as many rounds as needed), so that
         the planner's batched loops run over the members that plan, not over the whole batch
-        (0, the default: the whole batch at once). The same plans member by member.
+        (0, the default: the whole batch at once). The same decisions member by member;
+        the floats within the release solve's tolerance (a sub-batch of another width rounds
+        differently: measured 0.18 mm of landing position, 1.4 mm of release position).
     """
 
     controller: C.ControllerConfig = C.ControllerConfig()
