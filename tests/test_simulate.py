@@ -4,7 +4,7 @@ Compile time rules this file: each distinct Scenario, configuration, batch size 
 flag compiles the episode program anew (about 30-50 s on a CPU), so every test shares a few
 module-scoped runs:
 
-* ``run``: ``Scenario(duration=9.0)`` (constant 0.30 m/s), 4 episodes in one batch of 4,
+* ``run``: ``Scenario(duration=11.0)`` (constant 0.30 m/s), 4 episodes in one batch of 4,
   ``n_trace=1`` (the batch program, then the trace program for episode 0);
 * ``run_batch3``: the same 4 episodes in batches of 3 (the last one padded);
 * ``reverse``: a belt reversing for good, 2 episodes, one reversal before the robot starts and
@@ -58,7 +58,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 import scipy_reference as ref  # noqa: E402
 
 Phase = C.Phase
-SCENARIO = Scenario(duration=9.0)  # the paper's constant 0.30 m/s trial, shortened
+SCENARIO = Scenario(duration=11.0)  # the paper's constant 0.30 m/s trial, shortened
 # Reversal for good at t_e ~ U(1.0, 4.6) s; the robot would start near 3.4 s (key 0: episode
 # 0 reverses at 1.38 s, episode 1 at 4.30 s, both checked in the test).
 REVERSE = dataclasses.replace(SCENARIO, profile=BeltProfile(kind="reverse",
@@ -455,7 +455,7 @@ def test_simulate_rejects_a_non_scenario_and_prepare_models_a_wrong_eta():
 def test_trace_shapes_and_times(run):
     tr = run.trace
     t = SCENARIO.n_control_steps
-    assert t == 1800
+    assert t == 2200  # 11 s at 200 Hz
     np.testing.assert_array_equal(np.asarray(tr.episode), [0])
     shapes = {"time": (1, t), "q": (1, t, 14), "dq": (1, t, 14), "object_position": (1, t, 3),
               "object_velocity": (1, t, 3), "target_position": (1, t, 3),
@@ -465,7 +465,7 @@ def test_trace_shapes_and_times(run):
         a = np.asarray(getattr(tr, name))
         assert a.shape == shape, name
         assert not np.any(np.isnan(a)), name
-    # float32 of k dt up to 9 s: 1e-5 s.
+    # float32 of k dt up to 11 s: 1e-5 s.
     np.testing.assert_allclose(np.asarray(tr.time[0]), DT * np.arange(t), atol=1e-5)
     # The tray's true motion (float32: 1e-5 m) at its constant velocity.
     np.testing.assert_allclose(np.asarray(tr.target_position[0]), _tray(tr.time[0]), atol=1e-5)

@@ -499,21 +499,23 @@ def test_roc_figure_draws_sklearn_curve_and_the_operating_point(app, labelled, t
                                                                      "d.png"]
 
 
-def test_decisive_model_asset_is_the_documented_one():
-    """``assets/tossable_workspace_decisive.npz`` (docs/workspace.md): decisive labels (under
-    2 % undecided), the held-out targets met, the shipped model's object, and the same
-    region as the shipped model on most of the sector (the labels differ only where they
-    were undecided)."""
+def test_shipped_model_has_decisive_labels():
+    """``assets/tossable_workspace.npz`` (docs/workspace.md): decisive labels (under 2 %
+    undecided), the held-out targets met, and the same region as the earlier model of the
+    solver's labels alone (``assets/tossable_workspace_solver_only.npz``) on most of the
+    sector: the labels differ mostly where that one's were undecided."""
     from jaxtoss.planning.workspace_model import TossableWorkspace
     from jaxtoss.resources import asset_path
 
-    decisive = TossableWorkspace.load(asset_path("tossable_workspace_decisive.npz"))
     shipped = TossableWorkspace.default()
-    info = decisive.info
+    solver_only = TossableWorkspace.load(asset_path("tossable_workspace_solver_only.npz"))
+    info = shipped.info
     assert info["labelling"]["undecided_fraction"] < 0.02
     assert info["heldout"]["recall"] >= 0.99 and info["heldout"]["precision"] >= 0.9
-    assert float(decisive.eta) == pytest.approx(float(shipped.eta), rel=1e-6)
+    old = solver_only.info["labelling"]
+    assert (old["statuses"]["NOT_CONVERGED"] + old["statuses"]["QP_FAILED"]) / old["n"] > 0.3
+    assert float(shipped.eta) == pytest.approx(float(solver_only.eta), rel=1e-6)
     x = W.sample_points(20000, key=jax.random.key(7))
-    a = np.asarray(decisive.is_tossable(x))
-    b = np.asarray(shipped.is_tossable(x))
+    a = np.asarray(shipped.is_tossable(x))
+    b = np.asarray(solver_only.is_tossable(x))
     assert 0.15 < a.mean() < 0.35 and np.mean(a == b) > 0.95
