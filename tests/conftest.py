@@ -39,3 +39,15 @@ def x64():
     """Run one test in float64."""
     with jax.enable_x64(True):
         yield
+
+
+@pytest.fixture(scope="session")
+def solver_only_workspace():
+    """The tossable workspace of the solver's labels alone
+    (``assets/tossable_workspace_solver_only.npz``, the default before 2026-12-22). Physics
+    tests whose episodes were measured on it pin it (the shipped model of decisive labels
+    picks other intercepts; docs/workspace.md)."""
+    from jaxtoss.planning.workspace_model import TossableWorkspace
+    from jaxtoss.resources import asset_path
+
+    return TossableWorkspace.load(asset_path("tossable_workspace_solver_only.npz"))

@@ -186,7 +186,7 @@ def test_mujoco_fluid_drag_episode_lands_and_differs_from_the_paper_law(models, 
 
 
 
-def test_contact_grasp_holds_the_box_through_the_toss(models):
+def test_contact_grasp_holds_the_box_through_the_toss(solver_only_workspace):
     """``grasp="contact"``: no weld; the pads squeeze the box and friction holds it from the
     pallet to the release (MuJoCo C only). The box stays in the hand within 2 cm (measured
     8 mm) and leaves it at the planned release state within its slip in the hand plus 5 mm of
@@ -195,15 +195,11 @@ def test_contact_grasp_holds_the_box_through_the_toss(models):
     asserted: the released box moves at 0.6 m/s along the
     grasp axis, towards the right pad, and the retracting right pad catches it 40 ms later
     (docs/simulation.md)."""
-    from jaxtoss.planning.workspace_model import TossableWorkspace
-    from jaxtoss.resources import asset_path
-
     cfg = PH.PhysicsConfig(grasp="contact")
     # The episode these numbers were measured on: the workspace model of the solver's labels
     # alone (the shipped model's intercept releases 5.3 mm off the plan beyond the slip,
     # against the 5 mm allowed; 2026-12-22).
-    models = SIM.prepare_models(SCENARIO, cfg.agent, workspace=TossableWorkspace.load(
-        asset_path("tossable_workspace_solver_only.npz")))
+    models = SIM.prepare_models(SCENARIO, cfg.agent, workspace=solver_only_workspace)
     plant = PM.MujocoPlant(SCENARIO, cfg, models.setup.box_position)
     assert plant.ids.grip_geom >= 0
     assert plant.model.geom_contype[plant.ids.grip_geom] == 4  # pads only: not the tray

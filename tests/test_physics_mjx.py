@@ -31,18 +31,12 @@ LANDING_TOL = 5e-3
 FAULT_TICK = 250
 
 
-def _solver_only_workspace():
-    """The tossable workspace the pair of episodes of these tests was written on (the model
-    of the solver's labels alone, ``assets/tossable_workspace_solver_only.npz``). With the
-    shipped model of decisive labels the planner picks other intercepts, and one of the two
-    episodes grazes a tray rim on MJX (a landing 2.1 cm above the plane, 2.4 cm from MuJoCo
-    C's; with key 1 instead, one releases two ticks apart on the two backends; measured
-    2026-12-22): what these tests compare is the physics of the two backends on the same
-    episodes, not the planner's choice of them."""
-    from jaxtoss.planning.workspace_model import TossableWorkspace
-    from jaxtoss.resources import asset_path
-
-    return TossableWorkspace.load(asset_path("tossable_workspace_solver_only.npz"))
+# The pair of episodes of these tests was written on the solver-only workspace model (the
+# ``solver_only_workspace`` fixture). With the shipped model of decisive labels the planner
+# picks other intercepts, and one of the two episodes grazes a tray rim on MJX (a landing
+# 2.1 cm above the plane, 2.4 cm from MuJoCo C's; with key 1 instead, one releases two ticks
+# apart on the two backends; measured 2026-12-22): what these tests compare is the physics of
+# the two backends on the same episodes, not the planner's choice of them.
 
 
 def _pinned_planner(agent):
@@ -58,10 +52,10 @@ def _pinned_planner(agent):
 
 
 @pytest.fixture(scope="module")
-def setup():
+def setup(solver_only_workspace):
     cfg = PH.PhysicsConfig()
     cfg = dataclasses.replace(cfg, agent=_pinned_planner(cfg.agent))
-    models = SIM.prepare_models(SCENARIO, cfg.agent, workspace=_solver_only_workspace())
+    models = SIM.prepare_models(SCENARIO, cfg.agent, workspace=solver_only_workspace)
     keys = jax.random.split(jax.random.key(0), 2)
     return cfg, models, keys
 
